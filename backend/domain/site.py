@@ -1,0 +1,311 @@
+"""The site: one validated description of a shop, read by workers, backend and the twin alike.
+
+DESIGN.md principle 5. A site holds the floorplan extent, the regions a workpiece can rest in
+(yard, furnaces, forging station, exit), the cameras with their calibration (the paper's
+homography H_c and vertical displacement vector z_c of equation 2, and optionally a full 3x4
+projection matrix), the cranes, the furnace doors and the thresholds theta (eq. 4) and delta
+(Algorithm 1). Unknown keys are errors, so a typo in a site file never becomes a silent default.
+
+``parse_site`` turns YAML text into a ``Site`` and raises ``SiteError`` whose message names the
+source, the line, the field path and what is wrong.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import yaml
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SecretStr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+Point2 = tuple[float, float]
+Identifier = Annotated[
+    str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.:\-]*$")
+]
+
+
+class _SiteModel(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+
+class FloorPlan(_SiteModel):
+    """The shop's extent in the floorplan frame: origin at a yard corner, z up, millimetres."""
+
+    width_mm: float = Field(gt=0, description="Extent along x, the long axis (the paper: 67 000).")
+    depth_mm: float = Field(gt=0, description="Extent along y, across (the paper: 22 800).")
+    height_mm: float = Field(gt=0, description="Clear height under the roof (the paper: 18 600).")
+
+
+RegionKind = Literal["yard", "furnace", "forging", "exit"]
+
+
+class Region(_SiteModel):
+    """A named area of the floor; a workpiece's region is the smallest one containing it."""
+
+    name: Identifier = Field(description="Name shown to users, e.g. 'furnace-1'.")
+    kind: RegionKind = Field(description="yard, furnace, forging or exit.")
+    polygon: tuple[Point2, ...] = Field(
+        min_length=3, description="Vertices (x, y) in mm, in order, not closed."
+    )
+
+    @field_validator("polygon")
+    @classmethod
+    def _has_area(cls, polygon: tuple[Point2, ...]) -> tuple[Point2, ...]:
+        if abs(polygon_area(polygon)) < 1.0:
+            raise ValueError("polygon has no area (vertices collinear or repeated)")
+        return polygon
+
+    @property
+    def area_mm2(self) -> float:
+        return abs(polygon_area(self.polygon))
+
+    def contains(self, x: float, y: float) -> bool:
+        return point_in_polygon(x, y, self.polygon)
+
+
+class Camera(_SiteModel):
+    """A static camera and its calibration (equation 2: q(z) = H (p + z * z_c))."""
+
+    id: Identifier = Field(description="Camera id, e.g. 'c1'.")
+    role: Literal["longitudinal", "transverse"] = Field(
+        description="Longitudinal views look along x, transverse across it (paper 3.1)."
+    )
+    source: SecretStr | None = Field(
+        default=None,
+        description="Stream URL (rtsp://, file path); may hold credentials, shown to admins only.",
+    )
+    frame_width_px: int = Field(gt=0, description="Frame width in pixels.")
+    frame_height_px: int = Field(gt=0, description="Frame height in pixels.")
+    fps: float = Field(gt=0, le=120, description="Frames per second the pipeline samples.")
+    homography: tuple[tuple[float, float, float], ...] = Field(
+        min_length=3,
+        max_length=3,
+        description="H_c, 3x3: image pixels (u, v, 1) to floor (x, y, 1) in mm at z = 0.",
+    )
+    vertical_displacement: tuple[float, float] = Field(
+        description="z_c: image shift in pixels per mm of height that brings a point to the floor."
+    )
+    projection: tuple[tuple[float, float, float, float], ...] | None = Field(
+        default=None,
+        min_length=3,
+        max_length=3,
+        description="Optional full 3x4 projection matrix, floor (x, y, z, 1) mm to pixels.",
+    )
+
+    @field_validator("homography")
+    @classmethod
+    def _invertible(
+        cls, rows: tuple[tuple[float, float, float], ...]
+    ) -> tuple[tuple[float, float, float], ...]:
+        matrix = np.asarray(rows, dtype=float)
+        if np.linalg.cond(matrix) > 1e15:
+            raise ValueError("homography is singular (it cannot map the image to the floor)")
+        return rows
+
+    @property
+    def homography_matrix(self) -> np.ndarray:
+        return np.asarray(self.homography, dtype=float)
+
+
+class Crane(_SiteModel):
+    """An overhead crane: a bridge along x, a trolley along y, a hoist in z, tongs."""
+
+    id: Identifier = Field(description="Crane id used in every event, e.g. 'crane-1'.")
+    name: str = Field(min_length=1, max_length=100, description="Name shown to users.")
+    rail: Identifier = Field(description="Rail set; cranes on the same rails can never pass.")
+
+
+class FurnaceDoor(_SiteModel):
+    """A furnace door, seen by the pose model as its left and right edge."""
+
+    id: Identifier
+    furnace: Identifier = Field(description="Name of the furnace region the door closes.")
+    left: Point2 = Field(description="Floor position (x, y) of the left edge, mm.")
+    right: Point2 = Field(description="Floor position (x, y) of the right edge, mm.")
+    height_mm: float = Field(gt=0, description="Height of the door opening.")
+
+
+class Thresholds(_SiteModel):
+    theta_mm: float = Field(
+        gt=0, description="Displacement per step below which a crane counts as stationary (eq. 4)."
+    )
+    delta_mm: float = Field(
+        gt=0, description="Grasp proximity: the largest crane-workpiece distance (Algorithm 1)."
+    )
+
+
+class Site(_SiteModel):
+    name: str = Field(min_length=1, max_length=100, description="The shop's name.")
+    floorplan: FloorPlan
+    regions: tuple[Region, ...] = Field(min_length=1)
+    cameras: tuple[Camera, ...] = Field(min_length=2)
+    cranes: tuple[Crane, ...] = Field(min_length=1)
+    furnace_doors: tuple[FurnaceDoor, ...] = ()
+    thresholds: Thresholds
+    localization: Literal["homography", "projective"] = Field(
+        default="homography",
+        description="Floor localization model: the paper's eq. 2-3, or triangulation with P.",
+    )
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Site:
+        _unique("regions", [r.name for r in self.regions])
+        _unique("cameras", [c.id for c in self.cameras])
+        _unique("cranes", [c.id for c in self.cranes])
+        _unique("furnace_doors", [d.id for d in self.furnace_doors])
+        roles = {c.role for c in self.cameras}
+        if roles != {"longitudinal", "transverse"}:
+            raise ValueError(
+                "cameras: need at least one longitudinal and one transverse camera "
+                f"(paper 3.1), found only {', '.join(sorted(roles))}"
+            )
+        width, depth = self.floorplan.width_mm, self.floorplan.depth_mm
+        for index, region in enumerate(self.regions):
+            for x, y in region.polygon:
+                if not (0 <= x <= width and 0 <= y <= depth):
+                    raise ValueError(
+                        f"regions[{index}] ({region.name}): vertex ({x:g}, {y:g}) lies outside "
+                        f"the floorplan 0..{width:g} x 0..{depth:g} mm"
+                    )
+        furnaces = {r.name for r in self.regions if r.kind == "furnace"}
+        for index, door in enumerate(self.furnace_doors):
+            if door.furnace not in furnaces:
+                raise ValueError(
+                    f"furnace_doors[{index}] ({door.id}): no furnace region named {door.furnace!r}"
+                )
+        return self
+
+    def region_at(self, x: float, y: float) -> Region | None:
+        """The smallest region containing (x, y), so a furnace inside the yard wins over it."""
+        best: Region | None = None
+        for region in self.regions:
+            if region.contains(x, y) and (best is None or region.area_mm2 < best.area_mm2):
+                best = region
+        return best
+
+    def camera(self, camera_id: str) -> Camera:
+        for camera in self.cameras:
+            if camera.id == camera_id:
+                return camera
+        raise KeyError(camera_id)
+
+    @property
+    def crane_ids(self) -> tuple[str, ...]:
+        return tuple(c.id for c in self.cranes)
+
+    def public_view(self) -> dict[str, Any]:
+        """The site as JSON with camera sources redacted (for everyone but admins)."""
+        data = self.model_dump(mode="json")
+        for camera in data["cameras"]:
+            camera["source"] = None if camera["source"] is None else "redacted"
+        return data
+
+
+def _unique(field: str, ids: Sequence[str]) -> None:
+    seen: set[str] = set()
+    for value in ids:
+        if value in seen:
+            raise ValueError(f"{field}: duplicate id {value!r}")
+        seen.add(value)
+
+
+def polygon_area(polygon: Sequence[Point2]) -> float:
+    """Signed area by the shoelace formula (positive counter-clockwise), mm^2."""
+    total = 0.0
+    for (x0, y0), (x1, y1) in zip(polygon, [*polygon[1:], polygon[0]], strict=True):
+        total += x0 * y1 - x1 * y0
+    return total / 2.0
+
+
+def point_in_polygon(x: float, y: float, polygon: Sequence[Point2]) -> bool:
+    """Even-odd ray casting; points on an edge count as inside."""
+    inside = False
+    count = len(polygon)
+    for i in range(count):
+        x0, y0 = polygon[i]
+        x1, y1 = polygon[(i + 1) % count]
+        if _on_segment(x, y, x0, y0, x1, y1):
+            return True
+        if (y0 > y) != (y1 > y):
+            crossing = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
+            if x < crossing:
+                inside = not inside
+    return inside
+
+
+def _on_segment(x: float, y: float, x0: float, y0: float, x1: float, y1: float) -> bool:
+    cross = (x1 - x0) * (y - y0) - (y1 - y0) * (x - x0)
+    if abs(cross) > 1e-9 * max(1.0, abs(x1 - x0) + abs(y1 - y0)) ** 2:
+        return False
+    return min(x0, x1) <= x <= max(x0, x1) and min(y0, y1) <= y <= max(y0, y1)
+
+
+class SiteError(ValueError):
+    """A site file that cannot be used; the message names source, line, field and problem."""
+
+
+def parse_site(text: str, source: str = "<site>") -> Site:
+    """Parse and validate a site from YAML text. ``source`` names it in error messages."""
+    try:
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f":{mark.line + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise SiteError(f"{source}{where}: not valid YAML: {problem}") from exc
+    if not isinstance(data, dict):
+        raise SiteError(f"{source}: a site file must be a YAML mapping at the top level")
+    try:
+        return Site.model_validate(data)
+    except ValidationError as exc:
+        messages = []
+        for error in exc.errors():
+            loc = tuple(error["loc"])
+            path = _format_path(loc)
+            line = _line_of(root, loc)
+            where = f"{source}:{line}" if line else source
+            message = error["msg"].removeprefix("Value error, ")
+            if error["type"] == "extra_forbidden":
+                message = "unknown field (check its spelling)"
+            messages.append(f"{where}: {path}: {message}" if path else f"{where}: {message}")
+        raise SiteError("\n".join(messages)) from exc
+
+
+def _format_path(loc: tuple[int | str, ...]) -> str:
+    text = ""
+    for part in loc:
+        text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else str(part))
+    return text
+
+
+def _line_of(node: yaml.Node | None, loc: tuple[int | str, ...]) -> int | None:
+    """The 1-based line of the YAML node at ``loc``, or of its deepest existing ancestor."""
+    if node is None:
+        return None
+    line: int = node.start_mark.line + 1
+    for part in loc:
+        child: yaml.Node | None = None
+        if isinstance(node, yaml.MappingNode) and isinstance(part, str):
+            for key, value in node.value:
+                if isinstance(key, yaml.ScalarNode) and key.value == part:
+                    child = value
+                    line = key.start_mark.line + 1
+                    break
+        elif isinstance(node, yaml.SequenceNode) and isinstance(part, int):
+            if 0 <= part < len(node.value):
+                child = node.value[part]
+                line = child.start_mark.line + 1
+        if child is None:
+            return line
+        node = child
+    return line

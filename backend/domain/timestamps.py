@@ -1,0 +1,59 @@
+"""Instants on the shop floor: ISO 8601 UTC with milliseconds, as every interchange file writes them.
+
+Times are kept as timezone-aware ``datetime`` in UTC, truncated to whole milliseconds so that a
+value written to JSON and read back is the same value (replay must be exact). Naive times are
+refused: a camera clock without an offset is a bug to surface, not a guess to make.
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime, timedelta
+from typing import Annotated
+
+from pydantic import AfterValidator, PlainSerializer
+
+EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
+
+
+class NaiveTimeError(ValueError):
+    """A time without a UTC offset."""
+
+
+def normalize(value: datetime) -> datetime:
+    """The same instant in UTC, truncated to milliseconds; refuses naive datetimes."""
+    if value.tzinfo is None or value.utcoffset() is None:
+        raise NaiveTimeError("time must carry a UTC offset, e.g. '2024-10-01T06:12:03.000Z'")
+    value = value.astimezone(UTC)
+    return value.replace(microsecond=value.microsecond - value.microsecond % 1000)
+
+
+def format_time(value: datetime) -> str:
+    """``2024-10-01T06:12:03.000Z``: the one textual form of an instant in forgetrace."""
+    value = value.astimezone(UTC)
+    return value.strftime("%Y-%m-%dT%H:%M:%S.") + f"{value.microsecond // 1000:03d}Z"
+
+
+def parse_time(text: str) -> datetime:
+    """Parse an ISO 8601 instant with an offset (``Z`` or ``+hh:mm``)."""
+    try:
+        parsed = datetime.fromisoformat(text.replace("z", "Z"))
+    except ValueError as exc:
+        raise ValueError(f"not an ISO 8601 time: {text!r}") from exc
+    return normalize(parsed)
+
+
+def to_ms(value: datetime) -> int:
+    """Milliseconds since the Unix epoch (the store's sortable, engine-neutral column)."""
+    return (value - EPOCH) // timedelta(milliseconds=1)
+
+
+def from_ms(ms: int) -> datetime:
+    return EPOCH + timedelta(milliseconds=ms)
+
+
+UtcTime = Annotated[
+    datetime,
+    AfterValidator(normalize),
+    PlainSerializer(format_time, return_type=str, when_used="json"),
+]
+"""A pydantic field type: aware, UTC, millisecond precision, serialised as ``...sssZ``."""
