@@ -1,0 +1,60 @@
+"""Helpers shared by sub-commands: reading JSONL event files with errors that name file and line."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from datetime import datetime
+from pathlib import Path
+from typing import TypeVar
+
+from backend.domain.events import BadEvent, iter_jsonl
+from backend.domain.site import Site, SiteError
+from backend.domain.timestamps import parse_time
+from backend.sites import default_site, load_site
+
+T = TypeVar("T")
+
+
+class UsageError(Exception):
+    """A bad argument or input file; the message is printed and the command exits with 2."""
+
+
+def read_jsonl(path: Path, parse: Callable[[object], T]) -> list[tuple[int, T]]:
+    """(line number, parsed object) for each line of ``path``; ``UsageError`` names file:line."""
+    try:
+        with path.open(encoding="utf-8") as handle:
+            lines = handle.readlines()
+    except OSError as exc:
+        raise UsageError(f"{path}: cannot read: {exc.strerror}") from exc
+    parsed: list[tuple[int, T]] = []
+    try:
+        for number, obj in iter_jsonl(lines):
+            try:
+                parsed.append((number, parse(obj)))
+            except BadEvent as exc:
+                raise BadEvent(f"line {number}: {exc}") from exc
+    except BadEvent as exc:
+        raise UsageError(f"{path}: {exc}") from exc
+    return parsed
+
+
+def site_from_option(path: str | None) -> Site:
+    if path is None:
+        return default_site()
+    try:
+        return load_site(path)
+    except SiteError as exc:
+        raise UsageError(str(exc)) from exc
+
+
+def time_option(text: str, option: str) -> datetime:
+    try:
+        return parse_time(text)
+    except ValueError as exc:
+        raise UsageError(f"{option}: {exc}") from exc
+
+
+def fail(message: str) -> int:
+    print(f"forgetrace: {message}", file=sys.stderr)
+    return 2
