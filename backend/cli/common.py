@@ -25,8 +25,12 @@ def read_jsonl(path: Path, parse: Callable[[object], T]) -> list[tuple[int, T]]:
     try:
         with path.open(encoding="utf-8") as handle:
             lines = handle.readlines()
+    except FileNotFoundError as exc:
+        raise UsageError(f"{path}: no such file") from exc
+    except UnicodeDecodeError as exc:
+        raise UsageError(f"{path}: not UTF-8 text ({exc.reason})") from exc
     except OSError as exc:
-        raise UsageError(f"{path}: cannot read: {exc.strerror}") from exc
+        raise UsageError(f"{path}: cannot read: {exc.strerror or exc}") from exc
     parsed: list[tuple[int, T]] = []
     try:
         for number, obj in iter_jsonl(lines):

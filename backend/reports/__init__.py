@@ -1,0 +1,1 @@
+"""Reports for people: figures built from the pure results in ``backend.domain``."""
