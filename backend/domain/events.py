@@ -44,8 +44,10 @@ class _Model(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     def to_json(self) -> dict[str, Any]:
-        """The interchange form: JSON-ready, absent fields omitted."""
-        return self.model_dump(mode="json", exclude_none=True)
+        """The interchange form: JSON-ready, absent fields omitted, ``type`` first."""
+        data = self.model_dump(mode="json", exclude_none=True)
+        kind = data.pop("type", None)
+        return data if kind is None else {"type": kind, **data}
 
     def to_json_line(self) -> str:
         return json.dumps(self.to_json(), separators=(", ", ": "))
@@ -59,7 +61,8 @@ class _Fact(_Model):
     )
     time: UtcTime = Field(description="When it happened on the floor (t_act for primitives).")
     recorded: UtcTime | None = Field(
-        default=None, description="When the fact was committed to the log (latency is measured from it)."
+        default=None,
+        description="When the fact was committed to the log (latency is measured from it).",
     )
 
     @property
@@ -92,7 +95,9 @@ class WorkpieceRegistered(_Fact):
     x: Millimetres
     y: Millimetres
     z: Millimetres | None = None
-    by: str | None = Field(default=None, max_length=64, description="User or feed that registered it.")
+    by: str | None = Field(
+        default=None, max_length=64, description="User or feed that registered it."
+    )
 
 
 class WorkpieceDispatched(_Fact):
@@ -192,8 +197,12 @@ class DerivedEvent(_Model):
     x: Millimetres | None = None
     y: Millimetres | None = None
     z: Millimetres | None = None
-    recorded: UtcTime | None = Field(default=None, description="When the causing fact was committed.")
-    reason: str | None = Field(default=None, description="Why a Fail happened, or an operator's reason.")
+    recorded: UtcTime | None = Field(
+        default=None, description="When the causing fact was committed."
+    )
+    reason: str | None = Field(
+        default=None, description="Why a Fail happened, or an operator's reason."
+    )
 
 
 _derived_adapter: TypeAdapter[DerivedEvent] = TypeAdapter(DerivedEvent)
@@ -203,11 +212,15 @@ class BadEvent(ValueError):
     """A line or object that is not a valid event; the message names what is wrong."""
 
 
-def _describe(exc: ValidationError) -> str:
+def _describe(exc: ValidationError, kind: str) -> str:
     parts = []
     for error in exc.errors():
-        where = ".".join(str(p) for p in error["loc"])
-        parts.append(f"{where}: {error['msg']}" if where else error["msg"])
+        loc = error["loc"]
+        if loc[:1] == (kind,):  # the discriminated union puts the type first; it is said already
+            loc = loc[1:]
+        where = ".".join(str(p) for p in loc)
+        message = error["msg"].removeprefix("Value error, ")
+        parts.append(f"{where}: {message}" if where else message)
     return "; ".join(parts)
 
 
@@ -223,7 +236,7 @@ def parse_fact(obj: Any) -> Fact:
     try:
         return _fact_adapter.validate_python(obj)
     except ValidationError as exc:
-        raise BadEvent(f"{kind}: {_describe(exc)}") from exc
+        raise BadEvent(f"{kind}: {_describe(exc, kind)}") from exc
 
 
 def parse_derived(obj: Any) -> DerivedEvent:
@@ -236,7 +249,7 @@ def parse_derived(obj: Any) -> DerivedEvent:
     try:
         return _derived_adapter.validate_python(obj)
     except ValidationError as exc:
-        raise BadEvent(f"{kind}: {_describe(exc)}") from exc
+        raise BadEvent(f"{kind}: {_describe(exc, kind)}") from exc
 
 
 def fact_from_json(text: str) -> Fact:
@@ -256,5 +269,9 @@ def iter_jsonl(lines: Iterator[str] | list[str]) -> Iterator[tuple[int, dict[str
         try:
             obj = json.loads(line)
         except json.JSONDecodeError as exc:
-            raise BadEvent(f"line {number}: malformed JSON: {exc.msg} at column {exc.colno}") from exc
+            raise BadEvent(
+                f"line {number}: malformed JSON: {exc.msg} at column {exc.colno}"
+            ) from exc
+        if not isinstance(obj, dict):
+            raise BadEvent(f"line {number}: expected a JSON object, got {type(obj).__name__}")
         yield number, obj

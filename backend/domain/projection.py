@@ -17,12 +17,12 @@ from __future__ import annotations
 import bisect
 import hashlib
 import json
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from datetime import datetime
 from typing import Any
 
-from backend.domain.events import DerivedEvent, Fact
+from backend.domain.events import CranePosition, DerivedEvent, Fact
 from backend.domain.fsm import Rejected, ShopState, apply
 from backend.domain.site import Site
 from backend.domain.timestamps import format_time
@@ -202,3 +202,24 @@ def state_hash(state: ShopState, site: Site) -> str:
 
 def derived_lines(events: Sequence[DerivedEvent]) -> list[str]:
     return [event.to_json_line() for event in events]
+
+
+def overlay_positions(state: ShopState, positions: Mapping[str, CranePosition]) -> ShopState:
+    """The state with each crane at its latest telemetry position (principle 3).
+
+    Telemetry adds the trajectory between events and changes no FSM state: a crane moves, and
+    the workpiece it holds moves with it unless the crane is in Error (the coupling is
+    suspended there). Returns a new state; ``state`` is not modified.
+    """
+    shown = state.copy()
+    for crane_id, position in positions.items():
+        crane = shown.crane(crane_id)
+        shown.cranes[crane_id] = replace(crane, x=position.x, y=position.y, z=position.z)
+        if crane.status == "Holding" and crane.workpiece is not None:
+            piece = shown.workpieces[crane.workpiece]
+            shown.workpieces[crane.workpiece] = replace(
+                piece, x=position.x, y=position.y, z=position.z
+            )
+        if shown.at is None or position.time > shown.at:
+            shown.at = position.time
+    return shown

@@ -158,29 +158,32 @@ class Site(_SiteModel):
 
     @model_validator(mode="after")
     def _consistent(self) -> Site:
-        _unique("regions", [r.name for r in self.regions])
-        _unique("cameras", [c.id for c in self.cameras])
-        _unique("cranes", [c.id for c in self.cranes])
-        _unique("furnace_doors", [d.id for d in self.furnace_doors])
+        _unique("regions", "name", [r.name for r in self.regions])
+        _unique("cameras", "id", [c.id for c in self.cameras])
+        _unique("cranes", "id", [c.id for c in self.cranes])
+        _unique("furnace_doors", "id", [d.id for d in self.furnace_doors])
         roles = {c.role for c in self.cameras}
         if roles != {"longitudinal", "transverse"}:
-            raise ValueError(
-                "cameras: need at least one longitudinal and one transverse camera "
-                f"(paper 3.1), found only {', '.join(sorted(roles))}"
+            raise _InconsistencyError(
+                ("cameras",),
+                "need at least one longitudinal and one transverse camera "
+                f"(paper 3.1), found only {', '.join(sorted(roles))}",
             )
         width, depth = self.floorplan.width_mm, self.floorplan.depth_mm
         for index, region in enumerate(self.regions):
-            for x, y in region.polygon:
+            for vertex, (x, y) in enumerate(region.polygon):
                 if not (0 <= x <= width and 0 <= y <= depth):
-                    raise ValueError(
-                        f"regions[{index}] ({region.name}): vertex ({x:g}, {y:g}) lies outside "
-                        f"the floorplan 0..{width:g} x 0..{depth:g} mm"
+                    raise _InconsistencyError(
+                        ("regions", index, "polygon", vertex),
+                        f"vertex ({x:g}, {y:g}) of region {region.name!r} lies outside "
+                        f"the floorplan 0..{width:g} x 0..{depth:g} mm",
                     )
         furnaces = {r.name for r in self.regions if r.kind == "furnace"}
         for index, door in enumerate(self.furnace_doors):
             if door.furnace not in furnaces:
-                raise ValueError(
-                    f"furnace_doors[{index}] ({door.id}): no furnace region named {door.furnace!r}"
+                raise _InconsistencyError(
+                    ("furnace_doors", index, "furnace"),
+                    f"door {door.id!r} names no furnace region: {door.furnace!r}",
                 )
         return self
 
@@ -210,18 +213,29 @@ class Site(_SiteModel):
         return data
 
 
-def _unique(field: str, ids: Sequence[str]) -> None:
-    seen: set[str] = set()
-    for value in ids:
+class _InconsistencyError(ValueError):
+    """A cross-field problem, located at a field path so ``parse_site`` can name its line."""
+
+    def __init__(self, loc: tuple[int | str, ...], problem: str) -> None:
+        super().__init__(f"{_format_path(loc)}: {problem}")
+        self.loc = loc
+        self.problem = problem
+
+
+def _unique(field: str, key: str, ids: Sequence[str]) -> None:
+    seen: dict[str, int] = {}
+    for index, value in enumerate(ids):
         if value in seen:
-            raise ValueError(f"{field}: duplicate id {value!r}")
-        seen.add(value)
+            raise _InconsistencyError(
+                (field, index, key), f"duplicate {key} {value!r} (also {field}[{seen[value]}])"
+            )
+        seen[value] = index
 
 
 def polygon_area(polygon: Sequence[Point2]) -> float:
     """Signed area by the shoelace formula (positive counter-clockwise), mm^2."""
     total = 0.0
-    for (x0, y0), (x1, y1) in zip(polygon, [*polygon[1:], polygon[0]], strict=True):
+    for (x0, y0), (x1, y1) in zip(polygon, [*polygon[1:], *polygon[:1]], strict=True):
         total += x0 * y1 - x1 * y0
     return total / 2.0
 
@@ -265,18 +279,25 @@ def parse_site(text: str, source: str = "<site>") -> Site:
         raise SiteError(f"{source}{where}: not valid YAML: {problem}") from exc
     if not isinstance(data, dict):
         raise SiteError(f"{source}: a site file must be a YAML mapping at the top level")
+    duplicate = _duplicate_key(root)
+    if duplicate is not None:
+        key_line, key_path = duplicate
+        raise SiteError(f"{source}:{key_line}: {key_path}: duplicate key (only one can be meant)")
     try:
         return Site.model_validate(data)
     except ValidationError as exc:
         messages = []
         for error in exc.errors():
             loc = tuple(error["loc"])
+            message = error["msg"].removeprefix("Value error, ")
+            cause = error.get("ctx", {}).get("error")
+            if isinstance(cause, _InconsistencyError):
+                loc, message = loc + cause.loc, cause.problem
+            if error["type"] == "extra_forbidden":
+                message = "unknown field (check its spelling)"
             path = _format_path(loc)
             line = _line_of(root, loc)
             where = f"{source}:{line}" if line else source
-            message = error["msg"].removeprefix("Value error, ")
-            if error["type"] == "extra_forbidden":
-                message = "unknown field (check its spelling)"
             messages.append(f"{where}: {path}: {message}" if path else f"{where}: {message}")
         raise SiteError("\n".join(messages)) from exc
 
@@ -286,6 +307,28 @@ def _format_path(loc: tuple[int | str, ...]) -> str:
     for part in loc:
         text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else str(part))
     return text
+
+
+def _duplicate_key(
+    node: yaml.Node | None, loc: tuple[int | str, ...] = ()
+) -> tuple[int, str] | None:
+    """(line, field path) of the first key repeated within one mapping, or None."""
+    if isinstance(node, yaml.MappingNode):
+        seen: set[str] = set()
+        for key, value in node.value:
+            if isinstance(key, yaml.ScalarNode):
+                if key.value in seen:
+                    return key.start_mark.line + 1, _format_path((*loc, key.value))
+                seen.add(key.value)
+                found = _duplicate_key(value, (*loc, key.value))
+                if found is not None:
+                    return found
+    elif isinstance(node, yaml.SequenceNode):
+        for index, item in enumerate(node.value):
+            found = _duplicate_key(item, (*loc, index))
+            if found is not None:
+                return found
+    return None
 
 
 def _line_of(node: yaml.Node | None, loc: tuple[int | str, ...]) -> int | None:
@@ -301,10 +344,13 @@ def _line_of(node: yaml.Node | None, loc: tuple[int | str, ...]) -> int | None:
                     child = value
                     line = key.start_mark.line + 1
                     break
-        elif isinstance(node, yaml.SequenceNode) and isinstance(part, int):
-            if 0 <= part < len(node.value):
-                child = node.value[part]
-                line = child.start_mark.line + 1
+        elif (
+            isinstance(node, yaml.SequenceNode)
+            and isinstance(part, int)
+            and 0 <= part < len(node.value)
+        ):
+            child = node.value[part]
+            line = child.start_mark.line + 1
         if child is None:
             return line
         node = child

@@ -1,4 +1,4 @@
-"""Instants on the shop floor: ISO 8601 UTC with milliseconds, as every interchange file writes them.
+"""Instants on the shop floor: ISO 8601 UTC with milliseconds, as every interchange file has them.
 
 Times are kept as timezone-aware ``datetime`` in UTC, truncated to whole milliseconds so that a
 value written to JSON and read back is the same value (replay must be exact). Naive times are
@@ -10,7 +10,7 @@ from __future__ import annotations
 from datetime import UTC, datetime, timedelta
 from typing import Annotated
 
-from pydantic import AfterValidator, PlainSerializer
+from pydantic import AfterValidator, BeforeValidator, PlainSerializer
 
 EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
 
@@ -29,8 +29,8 @@ def normalize(value: datetime) -> datetime:
 
 def format_time(value: datetime) -> str:
     """``2024-10-01T06:12:03.000Z``: the one textual form of an instant in forgetrace."""
-    value = value.astimezone(UTC)
-    return value.strftime("%Y-%m-%dT%H:%M:%S.") + f"{value.microsecond // 1000:03d}Z"
+    utc = normalize(value).replace(tzinfo=None)
+    return utc.isoformat(timespec="milliseconds") + "Z"
 
 
 def parse_time(text: str) -> datetime:
@@ -51,8 +51,17 @@ def from_ms(ms: int) -> datetime:
     return EPOCH + timedelta(milliseconds=ms)
 
 
+def _text_or_datetime(value: object) -> object:
+    # pydantic would read a bare number as Unix time, guessing seconds or milliseconds from its
+    # size; an interchange file with a number for a time is wrong, not ambiguous.
+    if isinstance(value, (int, float)):
+        raise ValueError("time must be an ISO 8601 string, e.g. '2024-10-01T06:12:03.000Z'")
+    return value
+
+
 UtcTime = Annotated[
     datetime,
+    BeforeValidator(_text_or_datetime),
     AfterValidator(normalize),
     PlainSerializer(format_time, return_type=str, when_used="json"),
 ]

@@ -11,6 +11,7 @@ from datetime import UTC, datetime, timedelta
 import pytest
 
 from backend.domain.events import (
+    Activity,
     ActivityObserved,
     CraneFailed,
     CranePosition,
@@ -39,7 +40,7 @@ def register(seconds: float, piece: str, x: float, y: float) -> WorkpieceRegiste
 
 
 def observe(
-    seconds: float, activity: str, x: float, y: float, crane: str = "crane-1", z: float = 900.0
+    seconds: float, activity: Activity, x: float, y: float, crane: str = "crane-1", z: float = 900.0
 ) -> ActivityObserved:
     return ActivityObserved(
         time=at(seconds),
@@ -47,7 +48,7 @@ def observe(
         activity=activity,
         x=x,
         y=y,
-        z=z,  # type: ignore[arg-type]
+        z=z,
     )
 
 
@@ -169,7 +170,7 @@ def test_recover_idle_without_a_place_uses_the_last_valid_coordinates() -> None:
 
 
 def test_recover_holding_takes_error_to_holding_and_placed_to_carried() -> None:
-    facts = [register(0, "WP11", *YARD), observe(10, "release", *YARD)]
+    facts: list[Fact] = [register(0, "WP11", *YARD), observe(10, "release", *YARD)]
     state, events = run(
         *facts, CraneRecovered(time=at(20), crane="crane-1", to="holding", workpiece="WP11")
     )
@@ -231,7 +232,7 @@ def test_a_workpiece_carried_by_one_crane_cannot_be_grasped_by_the_other() -> No
 
 
 @pytest.mark.parametrize("activity", ["grasp", "release"])
-def test_any_grasp_or_release_while_in_error_fails_again(activity: str) -> None:
+def test_any_grasp_or_release_while_in_error_fails_again(activity: Activity) -> None:
     state, events = run(observe(10, "release", *YARD), observe(20, activity, *YARD))
     assert events == ["Fail", "Fail"]
     assert state.cranes["crane-1"].status == "Error"

@@ -22,7 +22,7 @@ from backend.domain.events import (
     WorkpieceDispatched,
     WorkpieceRegistered,
 )
-from backend.domain.fsm import Rejected, ShopState, apply
+from backend.domain.fsm import Rejected, ShopState, WorkpieceState, apply
 from backend.domain.projection import OutOfOrder, Projection, fold, state_hash
 from backend.sites import default_site
 
@@ -111,7 +111,7 @@ def test_couplings_stay_consistent_at_every_step(facts: list[Fact]) -> None:
 @given(histories())
 def test_terminated_workpieces_never_change(facts: list[Fact]) -> None:
     state = ShopState.initial(SITE)
-    terminated = {}
+    terminated: dict[str, WorkpieceState] = {}
     for fact in facts:
         with contextlib.suppress(Rejected):
             apply(state, fact, SITE)
