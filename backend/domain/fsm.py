@@ -26,9 +26,7 @@ which the API calls before appending and the fold calls before applying.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
 from datetime import datetime
-from typing import Literal, TypeAlias
 
 from backend.domain.events import (
     ActivityObserved,
@@ -42,61 +40,9 @@ from backend.domain.events import (
     WorkpieceRegistered,
 )
 from backend.domain.site import Site
+from backend.domain.state import CraneState, CraneStatus, ShopState, WorkpieceState
 
-CraneStatus: TypeAlias = Literal["Idle", "Holding", "Error"]
-WorkpieceStatus: TypeAlias = Literal["Placed", "Carried", "Terminated"]
-
-
-@dataclass(frozen=True, slots=True)
-class CraneState:
-    status: CraneStatus = "Idle"
-    workpiece: str | None = None
-    """The coupled workpiece (kept, suspended, while in Error)."""
-    x: float | None = None
-    y: float | None = None
-    z: float | None = None
-    since: datetime | None = None
-    """When the crane entered its status."""
-    error: str | None = None
-    """Why the crane is in Error."""
-
-
-@dataclass(frozen=True, slots=True)
-class WorkpieceState:
-    status: WorkpieceStatus
-    x: float
-    y: float
-    z: float
-    since: datetime
-    """When the workpiece entered its status (its residence start while Placed)."""
-    crane: str | None = None
-
-
-@dataclass(slots=True)
-class ShopState:
-    """Cranes, workpieces and couplings at one instant; ``at`` is the last fact's time."""
-
-    at: datetime | None = None
-    cranes: dict[str, CraneState] = field(default_factory=dict)
-    workpieces: dict[str, WorkpieceState] = field(default_factory=dict)
-    placed: set[str] = field(default_factory=set)
-    """Ids of Placed workpieces: the candidates of a grasp, kept to avoid scanning history."""
-
-    @classmethod
-    def initial(cls, site: Site) -> ShopState:
-        """Algorithm 1's initialisation: every crane of the site Idle, no workpiece."""
-        return cls(cranes={crane_id: CraneState() for crane_id in site.crane_ids})
-
-    def copy(self) -> ShopState:
-        return ShopState(
-            at=self.at,
-            cranes=dict(self.cranes),
-            workpieces=dict(self.workpieces),
-            placed=set(self.placed),
-        )
-
-    def crane(self, crane_id: str) -> CraneState:
-        return self.cranes.get(crane_id) or CraneState()
+__all__ = ["CraneState", "Rejected", "ShopState", "WorkpieceState", "apply", "check"]
 
 
 class Rejected(ValueError):
@@ -106,10 +52,10 @@ class Rejected(ValueError):
 def check(state: ShopState, fact: Fact) -> str | None:
     """Why ``fact`` cannot be applied to ``state``, or ``None`` if it can."""
     if isinstance(fact, WorkpieceRegistered):
-        if fact.workpiece in state.workpieces:
+        if state.piece(fact.workpiece) is not None:
             return f"workpiece {fact.workpiece} is already registered"
     elif isinstance(fact, WorkpieceDispatched):
-        piece = state.workpieces.get(fact.workpiece)
+        piece = state.piece(fact.workpiece)
         if piece is None:
             return f"workpiece {fact.workpiece} is not registered"
         if piece.status == "Terminated":
@@ -129,7 +75,7 @@ def _check_recovery(state: ShopState, fact: CraneRecovered) -> str | None:
     if fact.to == "idle":
         return None
     assert fact.workpiece is not None  # enforced by CraneRecovered
-    piece = state.workpieces.get(fact.workpiece)
+    piece = state.piece(fact.workpiece)
     if piece is None:
         return f"workpiece {fact.workpiece} is not registered"
     if piece.status == "Terminated":
@@ -144,16 +90,23 @@ def _check_recovery(state: ShopState, fact: CraneRecovered) -> str | None:
     return None
 
 
-def apply(state: ShopState, fact: Fact, site: Site) -> list[DerivedEvent]:
+def apply(state: ShopState, fact: Fact, site: Site, derive: bool = True) -> list[DerivedEvent]:
     """Fold one fact into ``state`` (in place) and return the events it derives.
 
-    Raises ``Rejected`` if ``check`` refuses the fact; ``state`` is then unchanged.
+    With ``derive=False`` the state changes the same but no event objects are built: a rebuild
+    that only needs the state is then twice as fast. Raises ``Rejected`` if ``check`` refuses
+    the fact; ``state`` is then unchanged.
     """
     reason = check(state, fact)
     if reason is not None:
         raise Rejected(reason)
     if state.at is None or fact.time > state.at:
         state.at = fact.time
+    specs = _transition(state, fact, site)
+    return [_build(spec) for spec in specs] if derive else []
+
+
+def _transition(state: ShopState, fact: Fact, site: Site) -> list[_Spec]:
     if isinstance(fact, ActivityObserved):
         return _observe_activity(state, fact, site)
     if isinstance(fact, CranePosition):
@@ -166,10 +119,16 @@ def apply(state: ShopState, fact: Fact, site: Site) -> list[DerivedEvent]:
         crane = state.crane(fact.crane)
         reason_text = fact.reason or "failed by an operator"
         _set_crane(
-            state, fact.crane, replace(crane, status="Error", since=fact.time, error=reason_text)
+            state, fact.crane, crane.entering("Error", fact.time, crane.workpiece, reason_text)
         )
         return [_event("Fail", fact, fact.crane, crane.workpiece, crane, reason_text)]
     return _recover(state, fact, site)
+
+
+_Spec = tuple[
+    DerivedType, Fact, str | None, str | None, "CraneState | WorkpieceState | None", str | None
+]
+"""A derived event not yet built: (type, fact, crane, workpiece, where, reason)."""
 
 
 def _event(
@@ -179,8 +138,15 @@ def _event(
     workpiece_id: str | None,
     where: CraneState | WorkpieceState | None,
     reason: str | None = None,
-) -> DerivedEvent:
-    return DerivedEvent(
+) -> _Spec:
+    return (kind, fact, crane_id, workpiece_id, where, reason)
+
+
+def _build(spec: _Spec) -> DerivedEvent:
+    kind, fact, crane_id, workpiece_id, where, reason = spec
+    # Every field comes from validated facts and states: skip re-validation (a third of the
+    # fold's time otherwise).
+    return DerivedEvent.model_construct(
         type=kind,
         time=fact.time,
         crane=crane_id,
@@ -198,15 +164,11 @@ def _set_crane(state: ShopState, crane_id: str, crane: CraneState) -> None:
 
 
 def _set_piece(state: ShopState, piece_id: str, piece: WorkpieceState) -> None:
-    state.workpieces[piece_id] = piece
-    if piece.status == "Placed":
-        state.placed.add(piece_id)
-    else:
-        state.placed.discard(piece_id)
+    state.set_piece(piece_id, piece)
 
 
-def _observe_activity(state: ShopState, fact: ActivityObserved, site: Site) -> list[DerivedEvent]:
-    crane = replace(state.crane(fact.crane), x=fact.x, y=fact.y, z=fact.z)
+def _observe_activity(state: ShopState, fact: ActivityObserved, site: Site) -> list[_Spec]:
+    crane = state.crane(fact.crane).at_position(fact.x, fact.y, fact.z)
     _set_crane(state, fact.crane, crane)
     if fact.activity == "none":
         _carry(state, fact.crane, crane)
@@ -216,9 +178,7 @@ def _observe_activity(state: ShopState, fact: ActivityObserved, site: Site) -> l
         if target is None:
             why = f"grasp with no workpiece within {site.thresholds.delta_mm:g} mm"
             return [_fail(state, fact, crane, why)]
-        _set_crane(
-            state, fact.crane, replace(crane, status="Holding", workpiece=target, since=fact.time)
-        )
+        _set_crane(state, fact.crane, crane.entering("Holding", fact.time, target))
         _set_piece(
             state,
             target,
@@ -228,9 +188,7 @@ def _observe_activity(state: ShopState, fact: ActivityObserved, site: Site) -> l
     if fact.activity == "release" and crane.status == "Holding":
         assert crane.workpiece is not None
         held = crane.workpiece
-        _set_crane(
-            state, fact.crane, replace(crane, status="Idle", workpiece=None, since=fact.time)
-        )
+        _set_crane(state, fact.crane, crane.entering("Idle", fact.time, None))
         placed = WorkpieceState("Placed", fact.x, fact.y, fact.z, since=fact.time)
         _set_piece(state, held, placed)
         events = [_event("Release", fact, fact.crane, held, crane)]
@@ -241,11 +199,11 @@ def _observe_activity(state: ShopState, fact: ActivityObserved, site: Site) -> l
     return [_fail(state, fact, crane, why)]
 
 
-def _fail(state: ShopState, fact: ActivityObserved, crane: CraneState, why: str) -> DerivedEvent:
+def _fail(state: ShopState, fact: ActivityObserved, crane: CraneState, why: str) -> _Spec:
     # The held workpiece is not moved to the failing observation: it freezes where it last was
     # validly carried.
     if crane.status != "Error":
-        _set_crane(state, fact.crane, replace(crane, status="Error", since=fact.time, error=why))
+        _set_crane(state, fact.crane, crane.entering("Error", fact.time, crane.workpiece, why))
     return _event("Fail", fact, fact.crane, crane.workpiece, crane, why)
 
 
@@ -253,7 +211,7 @@ def _nearest_placed(state: ShopState, x: float, y: float, delta_mm: float) -> st
     """The Placed workpiece nearest to (x, y) in the floor plane within delta; ties by id."""
     best: tuple[float, str] | None = None
     for piece_id in state.placed:
-        piece = state.workpieces[piece_id]
+        piece = state.active[piece_id]
         distance = math.hypot(piece.x - x, piece.y - y)
         if distance <= delta_mm and (best is None or (distance, piece_id) < best):
             best = (distance, piece_id)
@@ -266,12 +224,12 @@ def _carry(state: ShopState, crane_id: str, crane: CraneState) -> None:
         return
     assert crane.y is not None
     assert crane.z is not None
-    piece = state.workpieces[crane.workpiece]
-    state.workpieces[crane.workpiece] = replace(piece, x=crane.x, y=crane.y, z=crane.z)
+    piece = state.active[crane.workpiece]
+    state.set_piece(crane.workpiece, piece.at_position(crane.x, crane.y, crane.z))
 
 
-def _move_crane(state: ShopState, fact: CranePosition, site: Site) -> list[DerivedEvent]:
-    crane = replace(state.crane(fact.crane), x=fact.x, y=fact.y, z=fact.z)
+def _move_crane(state: ShopState, fact: CranePosition, site: Site) -> list[_Spec]:
+    crane = state.crane(fact.crane).at_position(fact.x, fact.y, fact.z)
     _set_crane(state, fact.crane, crane)
     _carry(state, fact.crane, crane)
     plan = site.floorplan
@@ -286,39 +244,37 @@ def _in_exit(site: Site, x: float, y: float) -> bool:
     return region is not None and region.kind == "exit"
 
 
-def _register(state: ShopState, fact: WorkpieceRegistered) -> list[DerivedEvent]:
+def _register(state: ShopState, fact: WorkpieceRegistered) -> list[_Spec]:
     piece = WorkpieceState("Placed", fact.x, fact.y, fact.z or 0.0, since=fact.time)
     _set_piece(state, fact.workpiece, piece)
     return [_event("Incoming", fact, None, fact.workpiece, piece)]
 
 
-def _dispatch(state: ShopState, piece_id: str, time: datetime, fact: Fact) -> list[DerivedEvent]:
+def _dispatch(state: ShopState, piece_id: str, time: datetime, fact: Fact) -> list[_Spec]:
     """``Outgoing``: the workpiece is Terminated and its crane, if any, lets go of it."""
-    piece = state.workpieces[piece_id]
+    piece = state.active[piece_id]
     if piece.crane is not None:
         crane = state.crane(piece.crane)
         if crane.workpiece == piece_id:
             status: CraneStatus = "Idle" if crane.status == "Holding" else crane.status
             since = time if status != crane.status else crane.since
-            _set_crane(
-                state, piece.crane, replace(crane, status=status, workpiece=None, since=since)
-            )
+            _set_crane(state, piece.crane, crane.entering(status, since, None, crane.error))
     terminated = WorkpieceState("Terminated", piece.x, piece.y, piece.z, since=time)
     _set_piece(state, piece_id, terminated)
     return [_event("Outgoing", fact, piece.crane, piece_id, terminated)]
 
 
-def _recover(state: ShopState, fact: CraneRecovered, site: Site) -> list[DerivedEvent]:
+def _recover(state: ShopState, fact: CraneRecovered, site: Site) -> list[_Spec]:
     crane = state.crane(fact.crane)
     if fact.to == "idle":
         _set_crane(
             state,
             fact.crane,
-            replace(crane, status="Idle", workpiece=None, since=fact.time, error=None),
+            crane.entering("Idle", fact.time, None),
         )
         if crane.workpiece is None:
             return [_event("RecoverIdle", fact, fact.crane, None, crane, fact.reason)]
-        held = state.workpieces[crane.workpiece]
+        held = state.active[crane.workpiece]
         x = fact.x if fact.x is not None else held.x
         y = fact.y if fact.y is not None else held.y
         placed = WorkpieceState("Placed", x, y, held.z, since=fact.time)
@@ -328,10 +284,8 @@ def _recover(state: ShopState, fact: CraneRecovered, site: Site) -> list[Derived
             events.extend(_dispatch(state, crane.workpiece, fact.time, fact))
         return events
     assert fact.workpiece is not None
-    piece = state.workpieces[fact.workpiece]
-    holding = replace(
-        crane, status="Holding", workpiece=fact.workpiece, since=fact.time, error=None
-    )
+    piece = state.active[fact.workpiece]
+    holding = crane.entering("Holding", fact.time, fact.workpiece)
     _set_crane(state, fact.crane, holding)
     x = crane.x if crane.x is not None else piece.x
     y = crane.y if crane.y is not None else piece.y

@@ -18,7 +18,7 @@ import bisect
 import hashlib
 import json
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any
 
@@ -56,10 +56,12 @@ def fold(
     site: Site,
     initial: ShopState | None = None,
     until: datetime | None = None,
+    derive: bool = True,
 ) -> FoldResult:
     """Fold facts, given in canonical order, onto ``initial`` (a copy; never modified).
 
-    With ``until``, facts later than it are skipped: the state at that instant.
+    With ``until``, facts later than it are skipped: the state at that instant. With
+    ``derive=False`` only the state is computed (``derived`` stays empty), twice as fast.
     """
     state = initial.copy() if initial is not None else ShopState.initial(site)
     result = FoldResult(state)
@@ -67,7 +69,7 @@ def fold(
         if until is not None and fact.time > until:
             continue
         try:
-            result.derived.extend(apply(state, fact, site))
+            result.derived.extend(apply(state, fact, site, derive))
         except Rejected as exc:
             result.rejections.append(Rejection(fact, str(exc)))
     return result
@@ -88,7 +90,7 @@ class Projection:
     def __init__(
         self,
         site: Site,
-        snapshot_every: int = 10_000,
+        snapshot_every: int = 1_000,
         on_derived: Callable[[DerivedEvent], None] | None = None,
     ) -> None:
         if snapshot_every < 1:
@@ -104,12 +106,16 @@ class Projection:
         self._snapshots: list[ShopState] = []
 
     def apply(self, fact: Fact, seq: int) -> list[DerivedEvent]:
-        """Fold one fact; raises ``OutOfOrder`` if it belongs before what is already folded."""
+        """Fold one fact; raises ``OutOfOrder`` if it belongs before what is already folded.
+
+        Returns the derived events if the projection has an ``on_derived`` listener (building
+        them costs half the fold's time), else an empty list.
+        """
         key = (fact.time, seq)
         if self.last_key is not None and key <= self.last_key:
             raise OutOfOrder(key, self.last_key)
         try:
-            derived = apply(self.state, fact, self.site)
+            derived = apply(self.state, fact, self.site, derive=self.on_derived is not None)
         except Rejected as exc:
             self.rejections.append(Rejection(fact, str(exc)))
             derived = []
@@ -157,7 +163,7 @@ class Projection:
     def state_at(self, at: datetime, tail: Iterable[Fact]) -> ShopState:
         """The state at ``at``, from the snapshot ``snapshot_at(at)`` and its tail of facts."""
         snapshot, _ = self.snapshot_at(at)
-        return fold(tail, self.site, initial=snapshot, until=at).state
+        return fold(tail, self.site, initial=snapshot, until=at, derive=False).state
 
 
 _MAX_SEQ = 2**63
@@ -214,12 +220,10 @@ def overlay_positions(state: ShopState, positions: Mapping[str, CranePosition]) 
     shown = state.copy()
     for crane_id, position in positions.items():
         crane = shown.crane(crane_id)
-        shown.cranes[crane_id] = replace(crane, x=position.x, y=position.y, z=position.z)
+        shown.cranes[crane_id] = crane.at_position(position.x, position.y, position.z)
         if crane.status == "Holding" and crane.workpiece is not None:
             piece = shown.workpieces[crane.workpiece]
-            shown.workpieces[crane.workpiece] = replace(
-                piece, x=position.x, y=position.y, z=position.z
-            )
+            shown.set_piece(crane.workpiece, piece.at_position(position.x, position.y, position.z))
         if shown.at is None or position.time > shown.at:
             shown.at = position.time
     return shown

@@ -13,6 +13,7 @@ source, the line, the field path and what is wrong.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import cached_property
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -189,11 +190,19 @@ class Site(_SiteModel):
 
     def region_at(self, x: float, y: float) -> Region | None:
         """The smallest region containing (x, y), so a furnace inside the yard wins over it."""
-        best: Region | None = None
-        for region in self.regions:
-            if region.contains(x, y) and (best is None or region.area_mm2 < best.area_mm2):
-                best = region
-        return best
+        for (x0, y0, x1, y1), region in self._regions_smallest_first:
+            if x0 <= x <= x1 and y0 <= y <= y1 and region.contains(x, y):
+                return region
+        return None
+
+    @cached_property
+    def _regions_smallest_first(
+        self,
+    ) -> tuple[tuple[tuple[float, float, float, float], Region], ...]:
+        # The fold asks for a region at every release: test bounding boxes first, and stop at
+        # the first (smallest) polygon that contains the point.
+        ordered = sorted(enumerate(self.regions), key=lambda item: (item[1].area_mm2, item[0]))
+        return tuple((_bounds(region.polygon), region) for _, region in ordered)
 
     def camera(self, camera_id: str) -> Camera:
         for camera in self.cameras:
@@ -240,6 +249,12 @@ def polygon_area(polygon: Sequence[Point2]) -> float:
     return total / 2.0
 
 
+def _bounds(polygon: Sequence[Point2]) -> tuple[float, float, float, float]:
+    xs = [x for x, _ in polygon]
+    ys = [y for _, y in polygon]
+    return (min(xs), min(ys), max(xs), max(ys))
+
+
 def point_in_polygon(x: float, y: float, polygon: Sequence[Point2]) -> bool:
     """Even-odd ray casting; points on an edge count as inside."""
     inside = False
@@ -257,10 +272,10 @@ def point_in_polygon(x: float, y: float, polygon: Sequence[Point2]) -> bool:
 
 
 def _on_segment(x: float, y: float, x0: float, y0: float, x1: float, y1: float) -> bool:
-    cross = (x1 - x0) * (y - y0) - (y1 - y0) * (x - x0)
-    if abs(cross) > 1e-9 * max(1.0, abs(x1 - x0) + abs(y1 - y0)) ** 2:
+    if not (min(x0, x1) <= x <= max(x0, x1) and min(y0, y1) <= y <= max(y0, y1)):
         return False
-    return min(x0, x1) <= x <= max(x0, x1) and min(y0, y1) <= y <= max(y0, y1)
+    cross = (x1 - x0) * (y - y0) - (y1 - y0) * (x - x0)
+    return abs(cross) <= 1e-9 * max(1.0, abs(x1 - x0) + abs(y1 - y0)) ** 2
 
 
 class SiteError(ValueError):

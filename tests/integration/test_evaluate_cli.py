@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
-import importlib.util
 import json
 import shutil
 import subprocess
@@ -13,8 +11,7 @@ from typing import Any
 
 import pytest
 
-from backend.cli import evaluate as evaluate_command
-from backend.cli.main import SUBCOMMAND_MODULES
+from backend.cli.main import main
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -83,17 +80,8 @@ EXPECTED_JSON = {
 
 
 def run_cli(argv: list[str]) -> int:
-    """Run ``forgetrace <argv>`` in-process, through the evaluate module's ``register``.
-
-    ``backend.cli.main`` imports every sub-command module; until all exist, the parser is built
-    here the way ``main.build_parser`` builds it.
-    """
-    parser = argparse.ArgumentParser(prog="forgetrace")
-    subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    evaluate_command.register(subparsers)
-    args = parser.parse_args(argv)
-    code: int = args.handler(args)
-    return code
+    """Run ``forgetrace <argv>`` in-process, through the real entry point."""
+    return main(argv)
 
 
 def write_jsonl(path: Path, objects: list[dict[str, Any]]) -> Path:
@@ -292,15 +280,6 @@ def _console_script() -> str | None:
     return str(beside_python) if beside_python.exists() else shutil.which("forgetrace")
 
 
-_MISSING_SUBCOMMANDS = [
-    name for name in SUBCOMMAND_MODULES if importlib.util.find_spec(f"backend.cli.{name}") is None
-]
-
-
-@pytest.mark.skipif(
-    bool(_MISSING_SUBCOMMANDS),
-    reason=f"backend.cli.main cannot start yet: no module for {', '.join(_MISSING_SUBCOMMANDS)}",
-)
 def test_the_installed_console_script(files: tuple[Path, Path]) -> None:
     script = _console_script()
     assert script is not None, "the forgetrace console script is not installed"

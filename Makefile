@@ -1,0 +1,42 @@
+# forgetrace: `make demo` runs the main job, `make test` runs every check CI runs.
+# Both set up what a fresh machine lacks: system packages (apt), the virtual environment (pip).
+
+PYTHON ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test check lint typecheck unit bench system-packages clean
+
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[dev]'
+	@touch $(STAMP)
+
+system-packages:
+	@scripts/ensure-system-packages.sh
+
+demo: system-packages $(STAMP)
+	$(BIN)/forgetrace demo
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+typecheck: $(STAMP)
+	$(BIN)/mypy backend workers sim training bench tests
+
+# The whole suite against a real PostgreSQL that this target starts and stops.
+test: system-packages $(STAMP) lint typecheck
+	@set -e; url=$$(scripts/postgres-test-server.sh start); \
+	trap 'scripts/postgres-test-server.sh stop' EXIT; \
+	FORGETRACE_TEST_PG_URL=$$url $(BIN)/pytest
+
+bench: system-packages $(STAMP)
+	@set -e; url=$$(scripts/postgres-test-server.sh start); \
+	trap 'scripts/postgres-test-server.sh stop' EXIT; \
+	$(BIN)/python bench/store.py --pg-url $$url
+
+clean:
+	rm -rf $(VENV) var .pytest_cache .mypy_cache .ruff_cache .hypothesis

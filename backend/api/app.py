@@ -1,0 +1,80 @@
+"""The FastAPI application: built by ``create_app`` around a store, a site and a live projector.
+
+The projector follows the store in a background thread for the app's lifetime; the routes only
+read from it. Nothing is built at import time.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from datetime import datetime
+from typing import Annotated
+
+from fastapi import FastAPI, HTTPException, Query, Request
+
+from backend.api.schemas import EventPage, Health, LoggedFact, StateView
+from backend.domain.projection import state_json
+from backend.domain.site import Site
+from backend.domain.timestamps import normalize
+from backend.projector import LiveProjector
+from backend.store.base import EventStore
+
+
+def create_app(store: EventStore, site: Site, snapshot_every: int = 1_000) -> FastAPI:
+    projector = LiveProjector(store, site, snapshot_every=snapshot_every)
+    stop = threading.Event()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        projector.catch_up()
+        follower = threading.Thread(
+            target=projector.follow, args=(stop,), name="live-projection", daemon=True
+        )
+        follower.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            store.wake_waiters()
+            follower.join(timeout=5)
+
+    app = FastAPI(title="forgetrace", version="0.1.0", lifespan=lifespan)
+    app.state.projector = projector
+    app.state.store = store
+
+    @app.get("/api/health", response_model=Health, tags=["system"])
+    def health() -> Health:
+        engine = "postgresql" if store.url.startswith("postgresql") else "sqlite"
+        return Health(status="ok", store=engine, head=store.head(), folded=projector.position)
+
+    @app.get("/api/state", response_model=StateView, tags=["state"])
+    def state(
+        at: Annotated[
+            datetime | None,
+            Query(description="An ISO 8601 instant with offset; omitted: the live state."),
+        ] = None,
+    ) -> StateView:
+        if at is None:
+            view = state_json(projector.current(), site)
+            return StateView.model_validate({**view, "live": True})
+        try:
+            moment = normalize(at)
+        except ValueError as exc:
+            raise HTTPException(status_code=422, detail=f"at: {exc}") from exc
+        view = state_json(projector.state_at(moment), site)
+        return StateView.model_validate({**view, "live": False})
+
+    @app.get("/api/events", response_model=EventPage, tags=["events"])
+    def events(
+        request: Request,
+        after: Annotated[int, Query(ge=0, description="Return facts after this position.")] = 0,
+        limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    ) -> EventPage:
+        entries = store.read_entries(after, limit)
+        page = [LoggedFact(position=e.position, fact=e.fact.to_json()) for e in entries]
+        next_after = entries[-1].position if entries else after
+        return EventPage(events=page, next_after=next_after, head=store.head())
+
+    return app

@@ -1,0 +1,37 @@
+"""``forgetrace serve [--host H] [--port P]``: the API on the store the settings name."""
+
+from __future__ import annotations
+
+import argparse
+
+from backend.cli.common import UsageError, fail, site_from_option
+from backend.settings import load_settings
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = subparsers.add_parser("serve", help="run the API on the configured store")
+    parser.add_argument("--host", default="127.0.0.1")
+    parser.add_argument("--port", type=int, default=8000)
+    parser.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from backend.api.app import create_app
+    from backend.store import open_store
+    from backend.store.migrate import upgrade
+
+    settings = load_settings()
+    try:
+        site = site_from_option(str(settings.site) if settings.site else None)
+    except UsageError as exc:
+        return fail(str(exc))
+    upgrade(settings.database_url)
+    store = open_store(settings.database_url)
+    app = create_app(store, site, snapshot_every=settings.snapshot_every)
+    try:
+        uvicorn.run(app, host=args.host, port=args.port, log_level="info")
+    finally:
+        store.close()
+    return 0

@@ -1,0 +1,121 @@
+"""The backend's live projection: the pure ``Projection`` kept in step with the event store.
+
+It reads the log by position and folds each batch in the canonical (time, position) order. A
+batch holding a fact older than what is already folded (perception reports seconds late, two
+cranes interleave) rewinds the projection to the latest snapshot before it and re-folds, from
+the store, every fact after that snapshot up to the batch's last position; facts committed later
+are read by the next batch, so none is folded twice or skipped.
+
+"State at t" folds the nearest snapshot with the facts between it and t; the current view adds
+the cranes' latest telemetry (principle 3: positions between events, no state transitions).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from datetime import datetime, timedelta
+
+from backend.domain.events import CranePosition
+from backend.domain.fsm import ShopState
+from backend.domain.projection import FoldKey, Projection, overlay_positions
+from backend.domain.site import Site
+from backend.store.base import EventStore, StoredFact
+from backend.store.errors import StoreClosed
+
+log = logging.getLogger(__name__)
+
+TELEMETRY_HORIZON = timedelta(minutes=2)
+"""Telemetry older than this before the instant shown is stale: the crane shows its last event."""
+
+
+class LiveProjector:
+    def __init__(self, store: EventStore, site: Site, snapshot_every: int = 1_000) -> None:
+        self.store = store
+        self.site = site
+        self.projection = Projection(site, snapshot_every=snapshot_every)
+        self.position = 0
+        """The last log position folded."""
+        self._lock = threading.Lock()
+
+    def catch_up(self, batch: int = 5_000) -> int:
+        """Fold everything committed so far; returns how many facts were read."""
+        total = 0
+        while True:
+            entries = self.store.read_entries(self.position, batch)
+            if not entries:
+                return total
+            with self._lock:
+                self._fold_batch(entries)
+            total += len(entries)
+
+    def _fold_batch(self, entries: list[StoredFact]) -> None:
+        ordered = sorted(entries, key=lambda e: (e.fact.time, e.position))
+        last = self.projection.last_key
+        first_key: FoldKey = (ordered[0].fact.time, ordered[0].position)
+        upto = entries[-1].position
+        if last is not None and first_key <= last:
+            since = self.projection.rewind(first_key)
+            start = since[0] if since is not None else None
+            for entry in self.store.iter_between(start, None):
+                key = (entry.fact.time, entry.position)
+                if entry.position <= upto and (since is None or key > since):
+                    self.projection.apply(entry.fact, entry.position)
+        else:
+            for entry in ordered:
+                self.projection.apply(entry.fact, entry.position)
+        self.position = upto
+
+    def follow(self, stop: threading.Event, poll_s: float = 1.0) -> None:
+        """Fold new facts as they commit, until ``stop`` is set or the store closes."""
+        try:
+            while not stop.is_set():
+                self.catch_up()
+                self.store.wait_for(self.position, poll_s, stop)
+        except StoreClosed:
+            return
+        except Exception:  # keep the API answering; the log is intact, a restart refolds
+            log.exception("live projection stopped")
+            raise
+
+    # -- answering ------------------------------------------------------------------------
+
+    def current(self) -> ShopState:
+        """The folded state with each crane at its latest (fresh) telemetry position."""
+        with self._lock:
+            state = self.projection.state.copy()
+        return overlay_positions(state, self._latest_positions(None, state.at))
+
+    def state_at(self, at: datetime) -> ShopState:
+        """The state at a past (or future) instant: time travel."""
+        with self._lock:
+            snapshot, key = self.projection.snapshot_at(at)
+            upto = self.position
+        start = key[0] if key is not None else None
+        tail = [
+            entry.fact
+            for entry in self.store.iter_between(start, at)
+            if entry.position <= upto and (key is None or (entry.fact.time, entry.position) > key)
+        ]
+        state = self.projection.state_at(at, tail) if tail else snapshot
+        shown = overlay_positions(state, self._latest_positions(at, state.at))
+        shown.at = at
+        return shown
+
+    def _latest_positions(
+        self, at: datetime | None, folded_at: datetime | None
+    ) -> dict[str, CranePosition]:
+        latest: dict[str, CranePosition] = {}
+        for crane_id in self.site.crane_ids:
+            if at is None:
+                rows = self.store.read_positions(crane_id, _newest_window_start(folded_at), None)
+            else:
+                rows = self.store.read_positions(crane_id, at - TELEMETRY_HORIZON, at)
+            if rows:
+                latest[crane_id] = rows[-1]
+        return latest
+
+
+def _newest_window_start(folded_at: datetime | None) -> datetime | None:
+    # For the live view, only telemetry from around the last fact onwards can be current.
+    return None if folded_at is None else folded_at - TELEMETRY_HORIZON

@@ -1,0 +1,1 @@
+"""Alembic revisions, one module each, in order (Alembic itself skips this file)."""
