@@ -1,0 +1,219 @@
+"""Per camera and frame, the 2-D ground truth a pose model should output (paper 4.2.1, Fig. 6).
+
+Two classes, as the paper's pose estimator:
+
+- ``crane``: the box is the projected bounding box of the gripper assembly (hoist block, shaft,
+  tong hinge, both arms and their jaw plates: ``sim.scene.gripper_assembly``), the part of the
+  crane that hangs below the bridge and that the keypoints belong to; bridge, trolley and ropes
+  are left out because they span the whole image and say nothing about the grasp. Keypoints:
+  gripper centre (the tong hinge), left arm tip, right arm tip (left towards smaller y).
+- ``door``: the box is the projected door opening (between the site's left and right edge,
+  floor to ``height_mm``). Keypoints: the opening's bottom corners, left edge and right edge,
+  which are the site's ``furnace_doors`` floor points, so a homography maps them straight back.
+
+Pixels come from the true camera (``PinholeCamera.project``, lens distortion included) plus the
+frame's vibration offset. Boxes are clipped to the frame; an object with no part in the frame
+gets no annotation. Keypoint visibility follows COCO / Ultralytics: 0 outside the frame (or
+behind the camera), 1 in the frame but hidden behind other geometry, 2 visible. Hidden means
+the rendered depth buffer has a surface more than ``OCCLUSION_TOLERANCE_MM`` in front of the
+keypoint at every pixel of its 3 x 3 neighbourhood (so a one-pixel rope or an edge does not hide
+it, and the keypoint's own part, within the tolerance, never does).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from backend.domain.site import Site
+from backend.domain.timestamps import format_time
+from sim.camera import PinholeCamera
+from sim.scene import gripper_assembly
+from sim.state import ShopSnapshot
+
+OCCLUSION_TOLERANCE_MM = 300.0
+CRANE_KEYPOINTS = ("gripper_centre", "left_arm_tip", "right_arm_tip")
+DOOR_KEYPOINTS = ("left_edge", "right_edge")
+
+
+@dataclass(frozen=True)
+class Keypoint:
+    name: str
+    x_px: float
+    y_px: float
+    visibility: Literal[0, 1, 2]
+
+
+@dataclass(frozen=True)
+class Annotation:
+    kind: Literal["crane", "door"]
+    object_id: str
+    box_px: tuple[float, float, float, float]
+    """(x0, y0, x1, y1), clipped to the frame."""
+    keypoints: tuple[Keypoint, ...]
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> Annotation:
+        keypoints = tuple(
+            Keypoint(str(name), float(x), float(y), int(v))  # type: ignore[arg-type]
+            for name, x, y, v in data["keypoints"]
+        )
+        x0, y0, x1, y1 = (float(v) for v in data["box"])
+        return cls(data["class"], str(data["id"]), (x0, y0, x1, y1), keypoints)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "class": self.kind,
+            "id": self.object_id,
+            "box": [round(v, 2) for v in self.box_px],
+            "keypoints": [
+                [k.name, round(k.x_px, 2), round(k.y_px, 2), k.visibility] for k in self.keypoints
+            ],
+        }
+
+
+def frame_record(
+    index: int,
+    time: datetime,
+    status: str,
+    offset_px: tuple[float, float],
+    annotations: Sequence[Annotation],
+) -> dict[str, Any]:
+    """One line of a camera's annotation file (JSONL): what frame ``index`` shows."""
+    return {
+        "frame": index,
+        "time": format_time(time),
+        "status": status,
+        "offset_px": [round(offset_px[0], 4), round(offset_px[1], 4)],
+        "annotations": [a.to_json() for a in annotations],
+    }
+
+
+@dataclass(frozen=True)
+class DepthView:
+    """The rendered depth of one frame, in its undistorted canvas camera."""
+
+    camera: PinholeCamera
+    inv_depth: NDArray[np.float32]
+    """(H, W) 1 / depth in mm along the optical axis; 0 where nothing was drawn."""
+
+    def occluded(
+        self, points_mm: NDArray[np.float64], tolerance_mm: float = OCCLUSION_TOLERANCE_MM
+    ) -> NDArray[np.bool_]:
+        """(N,) whether something lies in front of each point at all of its 3 x 3 pixels."""
+        pixels, depth = self.camera.project(points_mm)
+        h, w = self.inv_depth.shape
+        with np.errstate(invalid="ignore"):
+            col = np.rint(pixels[:, 0])
+            row = np.rint(pixels[:, 1])
+            valid = (depth > 0) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+        farthest = np.full(len(points_mm), np.inf, dtype=np.float64)
+        if valid.any():
+            c, r = col[valid].astype(int), row[valid].astype(int)
+            patch = np.full((len(c), 9), np.inf)
+            for k, (dr, dc) in enumerate((a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)):
+                rr, cc = r + dr, c + dc
+                ok = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+                patch[ok, k] = self.inv_depth[rr[ok], cc[ok]]
+            farthest[valid] = patch.min(axis=1)  # smallest 1/z: the deepest surface nearby
+        limit = 1.0 / np.maximum(depth - tolerance_mm, 1e-6)
+        hidden: NDArray[np.bool_] = valid & (farthest > limit)
+        return hidden
+
+
+@dataclass(frozen=True)
+class Target:
+    """One object to annotate, in 3-D: the points whose projection bounds its box, and its
+    keypoints (``sim.annotate`` module docstring)."""
+
+    kind: Literal["crane", "door"]
+    object_id: str
+    outline_mm: NDArray[np.float64]
+    keypoints_mm: NDArray[np.float64]
+    names: tuple[str, ...]
+
+
+def targets(site: Site, snapshot: ShopSnapshot) -> list[Target]:
+    """The cranes and furnace doors of ``snapshot`` (the same for every camera)."""
+    found = []
+    for crane in snapshot.cranes:
+        left, right = crane.arm_tips
+        keypoints = np.array([crane.gripper_centre, left, right])
+        outline = gripper_assembly(crane).vertices
+        found.append(Target("crane", crane.crane_id, outline, keypoints, CRANE_KEYPOINTS))
+    for door in site.furnace_doors:
+        (lx, ly), (rx, ry) = door.left, door.right
+        outline = np.array(
+            [(lx, ly, 0.0), (rx, ry, 0.0), (lx, ly, door.height_mm), (rx, ry, door.height_mm)]
+        )
+        keypoints = np.array([(lx, ly, 0.0), (rx, ry, 0.0)])
+        found.append(Target("door", door.id, outline, keypoints, DOOR_KEYPOINTS))
+    return found
+
+
+def annotate(
+    site: Site,
+    snapshot: ShopSnapshot,
+    camera: PinholeCamera,
+    depth: DepthView | None,
+    offset_px: tuple[float, float] = (0.0, 0.0),
+) -> list[Annotation]:
+    """The cranes and doors of ``snapshot`` as ``camera`` shows them (see module docstring)."""
+    return annotate_targets(targets(site, snapshot), camera, depth, offset_px)
+
+
+def annotate_targets(
+    found: list[Target],
+    camera: PinholeCamera,
+    depth: DepthView | None,
+    offset_px: tuple[float, float] = (0.0, 0.0),
+) -> list[Annotation]:
+    """``targets`` as ``camera`` shows them, shifted by the frame's vibration ``offset_px``."""
+    if not found:
+        return []
+    outlines = [t.outline_mm for t in found]
+    keypoints = [t.keypoints_mm for t in found]
+    points = np.vstack(outlines + keypoints)
+    pixels, z = camera.project(points)
+    pixels += np.asarray(offset_px, dtype=float)
+    all_keypoints = np.vstack(keypoints)
+    hidden_all = (
+        depth.occluded(all_keypoints) if depth is not None else np.zeros(len(all_keypoints), bool)
+    )
+    inside_all = camera.in_frame(pixels) & (z > 0)
+    w, h = camera.width_px, camera.height_px
+    annotations = []
+    o_start = 0
+    k_start = sum(len(o) for o in outlines)
+    k_local = 0
+    for target in found:
+        o_end = o_start + len(target.outline_mm)
+        corners = pixels[o_start:o_end][z[o_start:o_end] > 0]
+        o_start = o_end
+        count = len(target.keypoints_mm)
+        kp = pixels[k_start : k_start + count]
+        inside = inside_all[k_start : k_start + count]
+        hidden = hidden_all[k_local : k_local + count]
+        k_start += count
+        k_local += count
+        if not len(corners):
+            continue
+        x0, y0 = np.clip(corners.min(axis=0), 0, [w, h])
+        x1, y1 = np.clip(corners.max(axis=0), 0, [w, h])
+        if x1 - x0 < 1 or y1 - y0 < 1:
+            continue
+        marks = []
+        for name, (u, v), seen, behind in zip(target.names, kp, inside, hidden, strict=True):
+            visibility: Literal[0, 1, 2] = 0 if not seen else (1 if behind else 2)
+            u_px = float(u) if math.isfinite(u) else 0.0
+            v_px = float(v) if math.isfinite(v) else 0.0
+            marks.append(Keypoint(name, u_px, v_px, visibility))
+        box = (float(x0), float(y0), float(x1), float(y1))
+        annotations.append(Annotation(target.kind, target.object_id, box, tuple(marks)))
+    return annotations

@@ -1,0 +1,119 @@
+# The paper's shop at the paper's scale (Kong, Cho & Cho, section 4.1, 4.3, appendix tables 8
+# and 9): two overhead cranes on one rail set, eight workpieces a period, each heated, forged
+# and reheated two or three times (6-8 grasps a workpiece), crane-1 doing about nine jobs in
+# ten, cameras c1 and c2 looking along the yard from its two ends and c3 across it at the
+# furnaces, all at 1 FPS, 640 x 480.
+name: paper
+description: >-
+  A shift of the paper's forging shop: eight workpieces arrive within two hours, go through the
+  furnaces and the forging press two or three times and leave through the exit.
+start_time: "2024-10-01T06:00:00.000Z"
+duration_s: 28800
+fps: 1
+cranes:
+  kinematics:
+    bridge: {max_speed_mm_s: 1200, max_accel_mm_s2: 300}
+    trolley: {max_speed_mm_s: 500, max_accel_mm_s2: 250}
+    hoist: {max_speed_mm_s: 150, max_accel_mm_s2: 200}
+  rail_x_mm: {min: 1000, max: 66000}
+  min_separation_mm: 6000
+  travel_height_mm: 1800
+  # crane-1 works from the forging end, crane-2 is parked at the far end and helps out.
+  home_x_mm: {crane-1: 62000, crane-2: 1000}
+  work_split: {crane-1: 0.9, crane-2: 0.1}
+  reassign_after_s: 900
+handling:
+  tong_open_s: {min: 4, max: 7}
+  tong_close_s: {min: 6, max: 10}
+  grasp_align_s: {min: 1, max: 9}
+  release_align_s: {min: 0, max: 2}
+  tong_clearance_mm: 500
+  empty_tong_opening_mm: 600
+pauses:
+  loaded_stop_probability: 0.45
+  loaded_stop_s: {min: 20, max: 60}
+  idle_wait_probability: 0.45
+  idle_wait_s: {min: 15, max: 55}
+doors:
+  travel_s: 15
+  approach_mm: 1200
+arrivals:
+  per_period: 8
+  period_s: 28800
+  window_s: 7200
+  first_number: 11
+sizes:
+  length_mm: {min: 800, max: 2600}
+  diameter_mm: {min: 300, max: 700}
+routes:
+  - name: three-heats
+    weight: 0.5
+    arrival_dwell_s: {min: 60, max: 600}
+    stops:
+      - {kind: furnace, dwell_s: {min: 1500, max: 2700}}
+      - {kind: forging, dwell_s: {min: 180, max: 420}}
+      - {kind: furnace, dwell_s: {min: 900, max: 1500}}
+      - {kind: forging, dwell_s: {min: 180, max: 420}}
+      - {kind: furnace, dwell_s: {min: 900, max: 1500}}
+      - {kind: forging, dwell_s: {min: 180, max: 420}}
+      - {kind: yard, dwell_s: {min: 900, max: 1800}}
+      - {kind: exit}
+  - name: two-heats
+    weight: 0.3
+    arrival_dwell_s: {min: 60, max: 600}
+    stops:
+      - {kind: furnace, dwell_s: {min: 1500, max: 2700}}
+      - {kind: forging, dwell_s: {min: 180, max: 420}}
+      - {kind: furnace, dwell_s: {min: 900, max: 1500}}
+      - {kind: forging, dwell_s: {min: 180, max: 420}}
+      - {kind: yard, dwell_s: {min: 900, max: 1800}}
+      - {kind: exit}
+  - name: two-heats-cooled-between
+    weight: 0.2
+    arrival_dwell_s: {min: 60, max: 600}
+    stops:
+      - {kind: furnace, dwell_s: {min: 1500, max: 2700}}
+      - {kind: forging, dwell_s: {min: 180, max: 420}}
+      - {kind: yard, dwell_s: {min: 600, max: 1200}}
+      - {kind: furnace, dwell_s: {min: 900, max: 1500}}
+      - {kind: forging, dwell_s: {min: 180, max: 420}}
+      - {kind: yard, dwell_s: {min: 900, max: 1800}}
+      - {kind: exit}
+places:
+  yard_y_mm: [4000, 8500, 13000]
+  yard_spacing_x_mm: 6000
+  furnace_slots: 2
+  furnace_depth_mm: 2500
+  forging_surface_mm: 900
+thermal:
+  ambient_c: 30
+  furnace_c: {min: 1180, max: 1280}
+  heating_tau_s: 400
+  cooling_tau_s_per_mm: 2.5
+camera_layout:
+  cameras:
+    - {id: c1, role: longitudinal, position_mm: [500, 11400, 16000], target_mm: [30000, 11400, 0],
+       horizontal_fov_deg: 70, width: 640, height: 480, fps: 1}
+    - {id: c2, role: longitudinal, position_mm: [66500, 11400, 16000], target_mm: [37000, 11400, 0],
+       horizontal_fov_deg: 70, width: 640, height: 480, fps: 1}
+    - {id: c3, role: transverse, position_mm: [33500, 300, 14000], target_mm: [33500, 16000, 0],
+       horizontal_fov_deg: 90, distortion: [-0.05, 0.0, 0.0, 0.0, 0.0], width: 640, height: 480,
+       fps: 1}
+realism:
+  sensor_noise_sigma: 3.0
+  jpeg_quality: 70
+  flicker_amplitude: 0.03
+  lighting_drift_amplitude: 0.10
+  lighting_drift_period_s: 7200
+  glare_strength: 0.6
+  smoke_density: 0.25
+  smoke_plumes: 3
+  vibration_px: 0.6
+  occluders:
+    - {min_mm: [22800, 16400, 0], max_mm: [23400, 17000, 18600]}
+    - {min_mm: [45600, 16400, 0], max_mm: [46200, 17000, 18600]}
+faults:
+  dropouts:
+    - {camera: c2, start_s: 5400, duration_s: 120}
+  frozen:
+    - {camera: c3, start_s: 12600, duration_s: 60}
