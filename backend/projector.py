@@ -105,17 +105,14 @@ class LiveProjector:
     def _latest_positions(
         self, at: datetime | None, folded_at: datetime | None
     ) -> dict[str, CranePosition]:
+        """Each crane's telemetry at ``at`` (or the newest), unless it is stale."""
         latest: dict[str, CranePosition] = {}
         for crane_id in self.site.crane_ids:
-            if at is None:
-                rows = self.store.read_positions(crane_id, _newest_window_start(folded_at), None)
+            if at is not None:
+                since: datetime | None = at - TELEMETRY_HORIZON
             else:
-                rows = self.store.read_positions(crane_id, at - TELEMETRY_HORIZON, at)
-            if rows:
-                latest[crane_id] = rows[-1]
+                since = None if folded_at is None else folded_at - TELEMETRY_HORIZON
+            position = self.store.latest_position(crane_id, at, since)
+            if position is not None:
+                latest[crane_id] = position
         return latest
-
-
-def _newest_window_start(folded_at: datetime | None) -> datetime | None:
-    # For the live view, only telemetry from around the last fact onwards can be current.
-    return None if folded_at is None else folded_at - TELEMETRY_HORIZON

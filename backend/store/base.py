@@ -148,6 +148,13 @@ class EventStore(ABC):
         """One crane's positions with ``start <= time <= end``, in time order."""
 
     @abstractmethod
+    def latest_position(
+        self, crane: str, at: datetime | None = None, since: datetime | None = None
+    ) -> CranePosition | None:
+        """One crane's last position at or before ``at`` (the newest if None), not older than
+        ``since``; None if there is none. One indexed lookup, for the live map."""
+
+    @abstractmethod
     def prune_positions(self, before: datetime) -> int:
         """Delete telemetry older than ``before`` (retention); returns rows deleted."""
 

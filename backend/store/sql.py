@@ -300,6 +300,21 @@ class SqlEventStore(EventStore):
             rows = conn.execute(query).mappings().all()
         return [decode_position(row) for row in rows]
 
+    def latest_position(
+        self, crane: str, at: datetime | None = None, since: datetime | None = None
+    ) -> CranePosition | None:
+        at_ms, _ = time_bounds_ms(at, None)
+        since_ms, _ = time_bounds_ms(since, None)
+        query = sa.select(crane_positions).where(crane_positions.c.crane == crane)
+        if at_ms is not None:
+            query = query.where(crane_positions.c.time_ms <= at_ms)
+        if since_ms is not None:
+            query = query.where(crane_positions.c.time_ms >= since_ms)
+        query = query.order_by(crane_positions.c.time_ms.desc()).limit(1)
+        with translate_errors(self._url, "reading telemetry"), self._connection() as conn:
+            row = conn.execute(query).mappings().first()
+        return None if row is None else decode_position(row)
+
     def prune_positions(self, before: datetime) -> int:
         before_ms, _ = time_bounds_ms(before, None)
         query = sa.delete(crane_positions).where(crane_positions.c.time_ms < before_ms)

@@ -50,3 +50,16 @@ def test_telemetry_is_not_in_the_log(store: EventStore) -> None:
     store.append_positions([position(0)])
 
     assert store.head() == 0
+
+
+def test_the_latest_position_at_an_instant_is_one_lookup_bounded_by_staleness(
+    store: EventStore,
+) -> None:
+    store.append_positions([position(s, "crane-1", x=1000.0 * s) for s in (0, 10, 20)])
+
+    assert store.latest_position("crane-1") == position(20, "crane-1", x=20_000.0)
+    assert store.latest_position("crane-1", at(15)) == position(10, "crane-1", x=10_000.0)
+    assert store.latest_position("crane-1", at(10)) == position(10, "crane-1", x=10_000.0)
+    assert store.latest_position("crane-1", at(15), since=at(12)) is None
+    assert store.latest_position("crane-1", at(-1)) is None
+    assert store.latest_position("crane-2") is None
