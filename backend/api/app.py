@@ -12,7 +12,7 @@ from contextlib import asynccontextmanager
 from datetime import datetime
 from typing import Annotated
 
-from fastapi import FastAPI, HTTPException, Query, Request
+from fastapi import FastAPI, HTTPException, Query
 
 from backend.api.schemas import EventPage, Health, LoggedFact, StateView
 from backend.domain.projection import state_json
@@ -68,7 +68,6 @@ def create_app(store: EventStore, site: Site, snapshot_every: int = 1_000) -> Fa
 
     @app.get("/api/events", response_model=EventPage, tags=["events"])
     def events(
-        request: Request,
         after: Annotated[int, Query(ge=0, description="Return facts after this position.")] = 0,
         limit: Annotated[int, Query(ge=1, le=1000)] = 100,
     ) -> EventPage:

@@ -178,7 +178,3 @@ def cycle(number: int, origin: datetime) -> list[Emission]:
     ]
     timeline = registrations + one.out + two.out + dispatches
     return sorted(timeline, key=lambda e: e.at_s)
-
-
-def cycle_length_s(timeline: list[Emission]) -> float:
-    return max(e.at_s for e in timeline)

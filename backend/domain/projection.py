@@ -17,7 +17,7 @@ from __future__ import annotations
 import bisect
 import hashlib
 import json
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any
@@ -204,10 +204,6 @@ def state_hash(state: ShopState, site: Site) -> str:
     """SHA-256 of the canonical state JSON: equal states, equal hashes, on any engine."""
     text = json.dumps(state_json(state, site), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
-
-
-def derived_lines(events: Sequence[DerivedEvent]) -> list[str]:
-    return [event.to_json_line() for event in events]
 
 
 def overlay_positions(state: ShopState, positions: Mapping[str, CranePosition]) -> ShopState:
