@@ -1,0 +1,389 @@
+"""Floor localization (paper 3.2.1, eq. 2-3; issue 4 item 3) and the telemetry it produces.
+
+The cameras are the twin's demo layout with exact calibrations: P and H_c from the true camera
+matrix, zhat_c as ``forgetrace calibrate`` estimates it from a noise-free survey. Points are
+projected through the true cameras, so what a model gets wrong is the model's own error.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from datetime import UTC, datetime, timedelta
+from typing import Literal
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from backend.domain.calibration import (
+    calibrate_camera,
+    floor_at_height,
+    normalise_homography,
+    normalise_projection,
+)
+from backend.domain.site import Site
+from sim.camera import PinholeCamera
+from sim.scenario import load_scenario, site_for
+from sim.survey import survey_site
+from workers.detections import CRANE
+from workers.localization import (
+    AssociationSettings,
+    CraneLocalizer,
+    HomographyModel,
+    LocalizationError,
+    ProjectiveModel,
+    View,
+    equation2,
+    floor_at_height_projective,
+    floor_model,
+    solve_equation3,
+    triangulate,
+)
+from workers.tracking import Track
+
+T0 = datetime(2024, 10, 1, 6, 0, tzinfo=UTC)
+Z_RANGE = (0.0, 18_600.0)
+
+_SPEC = load_scenario("demo")
+_BASE_SITE = site_for(_SPEC)
+PINHOLES = {c.id: c.pinhole() for c in _SPEC.camera_layout.cameras}
+
+
+def _exact_site() -> Site:
+    """The paper shop with each camera's exact P and H, and zhat calibrated without noise."""
+    survey = survey_site(_BASE_SITE, list(PINHOLES.values()), noise_px=0.0, seed=0)
+    data = _BASE_SITE.model_dump(mode="python")
+    for camera in data["cameras"]:
+        pinhole = PINHOLES[camera["id"]]
+        projection = normalise_projection(
+            pinhole.projection_matrix, [(30000.0, 11400.0, 0.0), (10000.0, 5000.0, 0.0)]
+        )
+        homography = normalise_homography(np.linalg.inv(projection[:, [0, 1, 3]]))
+        zhat = calibrate_camera(camera["id"], survey.cameras[camera["id"]]).vertical_displacement
+        camera["homography"] = homography.tolist()
+        camera["vertical_displacement"] = zhat.tolist()
+        camera["projection"] = projection.tolist()
+    return Site.model_validate(data)
+
+
+SITE = _exact_site()
+
+
+def pixel(camera_id: str, point: Sequence[float] | np.ndarray) -> tuple[float, float]:
+    u, v = PINHOLES[camera_id].project(np.array([point], dtype=float))[0][0]
+    return float(u), float(v)
+
+
+def views_of(point: Sequence[float], cameras: Sequence[str]) -> list[View]:
+    return [View(c, pixel(c, point)) for c in cameras]
+
+
+def seen_by(camera: PinholeCamera, point: Sequence[float]) -> bool:
+    pixels, depth = camera.project(np.array([point], dtype=float))
+    return bool(depth[0] > 0 and camera.in_frame(pixels)[0])
+
+
+# --- the geometry -------------------------------------------------------------------------
+
+
+def test_equation2_is_the_calibration_helpers_floor_at_height() -> None:
+    camera = SITE.camera("c1")
+    pixels = np.array([[100.0, 300.0], [320.0, 240.0], [600.0, 400.0]])
+    for p in pixels:
+        for z in (0.0, 1800.0, 5000.0):
+            np.testing.assert_allclose(
+                equation2(camera.homography, camera.vertical_displacement, p, z)[0],
+                floor_at_height(camera.homography, camera.vertical_displacement, p[None], z)[0],
+            )
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    x=st.floats(14_000, 52_000),
+    y=st.floats(3_000, 16_000),
+    z=st.floats(0, 8_000),
+)
+def test_triangulation_recovers_a_point_at_known_height_exactly(
+    x: float, y: float, z: float
+) -> None:
+    point = (x, y, z)
+    cameras = [c for c in ("c1", "c2", "c3") if seen_by(PINHOLES[c], point)]
+    roles = {PINHOLES[c].role for c in cameras}
+    if roles != {"longitudinal", "transverse"}:
+        return
+    fix = ProjectiveModel(SITE.cameras).locate(views_of(point, cameras), Z_RANGE)
+    assert np.hypot(fix.x_mm - x, fix.y_mm - y) < 1e-3
+    assert fix.z_mm == pytest.approx(z, abs=1e-3)
+    assert fix.residual_mm < 1e-3
+    assert fix.reprojection_px is not None
+    assert fix.reprojection_px < 1e-6
+
+
+def test_triangulation_of_raw_matrices_is_exact_and_reports_pixel_errors() -> None:
+    point = np.array([33_000.0, 9_000.0, 2_500.0])
+    projections = np.array([PINHOLES[c].projection_matrix for c in ("c1", "c2", "c3")])
+    pixels = np.array([pixel(c, point) for c in ("c1", "c2", "c3")])
+    found, errors = triangulate(projections, pixels)
+    np.testing.assert_allclose(found, point, atol=1e-6)
+    np.testing.assert_allclose(errors, 0.0, atol=1e-8)
+    with pytest.raises(LocalizationError):
+        triangulate(projections[:1], pixels[:1])
+
+
+def test_projective_floor_at_known_height_inverts_the_camera_exactly() -> None:
+    camera = SITE.camera("c3")
+    assert camera.projection is not None
+    for point in ((30_000.0, 10_000.0, 0.0), (36_000.0, 14_000.0, 4_000.0)):
+        xy = floor_at_height_projective(camera.projection, pixel("c3", point), point[2])
+        np.testing.assert_allclose(xy, point[:2], atol=1e-6)
+
+
+@pytest.mark.parametrize("cameras", [("c1", "c3"), ("c2", "c3"), ("c1", "c2", "c3")])
+def test_the_papers_model_is_exact_for_a_point_on_the_floor(cameras: tuple[str, ...]) -> None:
+    point = (33_000.0, 9_000.0, 0.0)
+    fix = HomographyModel(SITE.cameras).locate(views_of(point, cameras), Z_RANGE)
+    assert fix.z_mm == pytest.approx(0.0, abs=1e-6)
+    assert np.hypot(fix.x_mm - point[0], fix.y_mm - point[1]) < 1e-3
+    assert fix.residual_mm < 1e-3
+
+
+# The paper's constant zhat is exact only on the floor: at height its error grows with z (the
+# image shift per mm of height is larger near the camera). Through c1 + c3, exactly calibrated,
+# at the yard's centre line (measured here, and stated so a regression shows):
+PAPER_MODEL_ERROR_AT_HEIGHT = [
+    # (point, xy error mm, height error mm), each +- 10 %
+    ((30_000.0, 11_400.0, 1_800.0), 264.0, 122.0),
+    ((30_000.0, 11_400.0, 3_000.0), 474.0, 287.0),
+    ((30_000.0, 11_400.0, 5_000.0), 914.0, 740.0),
+]
+
+
+@pytest.mark.parametrize(("point", "xy_error", "z_error"), PAPER_MODEL_ERROR_AT_HEIGHT)
+def test_the_papers_model_is_biased_at_height_where_triangulation_is_not(
+    point: tuple[float, float, float], xy_error: float, z_error: float
+) -> None:
+    views = views_of(point, ("c1", "c3"))
+    paper = HomographyModel(SITE.cameras).locate(views, Z_RANGE)
+    projective = ProjectiveModel(SITE.cameras).locate(views, Z_RANGE)
+    paper_xy = float(np.hypot(paper.x_mm - point[0], paper.y_mm - point[1]))
+    projective_xy = float(np.hypot(projective.x_mm - point[0], projective.y_mm - point[1]))
+    print(
+        f"\npoint {point}: eq. 2-3 off by {paper_xy:.0f} mm in xy, {paper.z_mm - point[2]:+.0f} "
+        f"mm in z; triangulation {projective_xy:.4f} mm"
+    )
+    assert paper_xy == pytest.approx(xy_error, rel=0.1)
+    assert abs(paper.z_mm - point[2]) == pytest.approx(z_error, rel=0.1)
+    assert projective_xy < 1e-3
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    x=st.floats(15_000, 50_000),
+    y=st.floats(4_000, 15_000),
+    z=st.floats(0, 6_000),
+    noise=st.lists(st.floats(-3, 3), min_size=4, max_size=4),
+)
+def test_equation3_finds_the_height_a_dense_search_finds(
+    x: float, y: float, z: float, noise: list[float]
+) -> None:
+    point = (x, y, z)
+    cameras = [c for c in ("c1", "c3") if seen_by(PINHOLES[c], point)]
+    if len(cameras) < 2:
+        return
+    h = np.array([SITE.camera(c).homography_matrix for c in cameras])
+    d = np.array([np.asarray(SITE.camera(c).vertical_displacement) for c in cameras])
+    p = np.array([pixel(c, point) for c in cameras]) + np.reshape(noise, (2, 2))
+    found, xy, q = solve_equation3(h, d, p, Z_RANGE)
+
+    def spread(heights: np.ndarray) -> np.ndarray:
+        shifted = np.stack(
+            [equation2(hc, dc, pc, heights) for hc, dc, pc in zip(h, d, p, strict=True)]
+        )
+        return np.asarray(((shifted - shifted.mean(axis=0)) ** 2).sum(axis=(0, 2)))
+
+    dense = np.arange(Z_RANGE[0], Z_RANGE[1] + 1.0, 1.0)  # every millimetre
+    assert spread(np.array([found]))[0] <= spread(dense).min() + 1e-6
+    np.testing.assert_allclose(xy, q.mean(axis=0))
+
+
+def test_the_projective_model_needs_every_cameras_matrix() -> None:
+    data = SITE.model_dump(mode="python")
+    data["cameras"][2]["projection"] = None
+    site = Site.model_validate(data)
+    with pytest.raises(LocalizationError, match="c3"):
+        floor_model(site, "projective")
+    assert isinstance(floor_model(site), HomographyModel)
+
+
+def test_the_site_file_selects_the_default_model() -> None:
+    assert SITE.localization == "homography"
+    assert isinstance(floor_model(SITE), HomographyModel)
+    projective_site = SITE.model_copy(update={"localization": "projective"})
+    assert isinstance(floor_model(projective_site), ProjectiveModel)
+    assert isinstance(floor_model(projective_site, "homography"), HomographyModel)
+
+
+# --- association and telemetry --------------------------------------------------------------
+
+X_ORDER = {"bay-1": ("crane-2", "crane-1")}
+"""The twin parks crane-2 at the low-x end: the rail order is crane-2, then crane-1."""
+CRANE_2 = (20_000.0, 8_000.0, 1_800.0)
+CRANE_1 = (42_000.0, 13_000.0, 2_500.0)
+
+
+def crane_track(track_id: int, at: tuple[float, float], *, class_id: int = CRANE) -> Track:
+    """A matched, confirmed track whose arm tips' midpoint is ``at`` (px)."""
+    u, v = at
+    keypoints = np.array([[u, v - 40.0, 1.0], [u - 4.0, v, 1.0], [u + 4.0, v, 1.0]])
+    return Track(
+        track_id=track_id,
+        class_id=class_id,
+        box_xyxy=np.array([u - 10.0, v - 60.0, u + 10.0, v + 5.0]),
+        keypoints=keypoints,
+        score=1.0,
+        hits=5,
+        age=5,
+        frames_since_update=0,
+        confirmed=True,
+    )
+
+
+def sightings(
+    cranes: dict[str, tuple[float, float, float]], cameras: Sequence[str], first_id: int = 1
+) -> dict[str, list[Track]]:
+    """Per camera, one track per crane it sees (ids in the order given)."""
+    tracks: dict[str, list[Track]] = {}
+    for camera in cameras:
+        seen = [p for p in cranes.values() if seen_by(PINHOLES[camera], p)]
+        tracks[camera] = [crane_track(first_id + k, pixel(camera, p)) for k, p in enumerate(seen)]
+    return tracks
+
+
+def localizer(
+    model: Literal["homography", "projective"] = "projective", **changes: float
+) -> CraneLocalizer:
+    return CraneLocalizer(
+        SITE,
+        floor_model(SITE, model),
+        x_order=X_ORDER,
+        settings=AssociationSettings(**changes),
+    )
+
+
+def by_crane(facts: Sequence[object]) -> dict[str, object]:
+    return {f.crane: f for f in facts}  # type: ignore[attr-defined]
+
+
+def test_both_roles_give_a_multi_view_fact_with_cameras_residual_and_region() -> None:
+    facts = localizer().step(T0, sightings({"a": CRANE_1, "b": CRANE_2}, ("c1", "c2", "c3")))
+    assert [f.crane for f in facts] == ["crane-1", "crane-2"]  # the site's order
+    for fact, truth in zip(facts, (CRANE_1, CRANE_2), strict=True):
+        assert fact.quality == "multi_view"
+        assert {SITE.camera(c).role for c in fact.cameras or ()} == {"longitudinal", "transverse"}
+        assert (fact.x, fact.y, fact.z) == pytest.approx(truth, abs=1e-2)
+        assert fact.residual_mm is not None
+        assert fact.residual_mm < 1e-2
+        assert fact.region == "yard"
+        assert fact.time == T0
+
+
+def test_identities_follow_the_rail_order_not_the_track_ids() -> None:
+    crane_localizer = localizer()
+    first = crane_localizer.step(T0, sightings({"a": CRANE_1, "b": CRANE_2}, ("c1", "c3")))
+    # every camera's tracker now swaps its two ids (two boxes crossed in the image)
+    later = crane_localizer.step(
+        T0 + timedelta(seconds=1),
+        sightings({"b": CRANE_2, "a": CRANE_1}, ("c1", "c3")),
+    )
+    for facts in (first, later):
+        positions = by_crane(facts)
+        assert positions["crane-1"].x == pytest.approx(CRANE_1[0], abs=1.0)  # type: ignore[attr-defined]
+        assert positions["crane-2"].x == pytest.approx(CRANE_2[0], abs=1.0)  # type: ignore[attr-defined]
+
+
+def test_a_fresh_localizer_names_cranes_seen_by_one_camera_by_the_rail_order() -> None:
+    facts = by_crane(localizer().step(T0, sightings({"a": CRANE_1, "b": CRANE_2}, ("c1",))))
+    assert set(facts) == {"crane-1", "crane-2"}
+    assert facts["crane-2"].x < facts["crane-1"].x  # type: ignore[attr-defined]
+    assert all(f.quality == "single_view" for f in facts.values())  # type: ignore[attr-defined]
+
+
+def test_one_view_keeps_the_last_height_and_says_so() -> None:
+    crane_localizer = localizer()
+    (fix,) = crane_localizer.step(T0, sightings({"a": CRANE_1}, ("c1", "c3")))
+    moved = (CRANE_1[0] + 1_000.0, CRANE_1[1], CRANE_1[2])
+    (alone,) = crane_localizer.step(T0 + timedelta(seconds=1), sightings({"a": moved}, ("c1",)))
+    assert alone.quality == "single_view"
+    assert alone.cameras == ("c1",)
+    assert alone.residual_mm is None
+    assert alone.z == fix.z  # no height invented: the last multi-view one
+    assert (alone.x, alone.y) == pytest.approx(moved[:2], abs=1.0)  # right, as the height held
+
+
+def test_before_any_fix_one_view_assumes_the_initial_height() -> None:
+    crane_localizer = localizer("homography", initial_height_mm=1_800.0)
+    (alone,) = crane_localizer.step(T0, sightings({"b": CRANE_2}, ("c1",)))
+    assert alone.quality == "single_view"
+    assert alone.z == 1_800.0
+    expected = HomographyModel(SITE.cameras).floor_at_height(View("c1", pixel("c1", CRANE_2)), 1800)
+    assert (alone.x, alone.y) == pytest.approx(expected)
+
+
+def test_two_longitudinal_views_alone_give_no_height() -> None:
+    crane_localizer = localizer()
+    (fix,) = crane_localizer.step(T0, sightings({"a": CRANE_1}, ("c1", "c3")))
+    (pair,) = crane_localizer.step(
+        T0 + timedelta(seconds=1), sightings({"a": CRANE_1}, ("c1", "c2"))
+    )
+    assert pair.quality == "single_view"
+    assert pair.cameras == ("c1", "c2")
+    assert pair.z == fix.z
+    assert pair.residual_mm is not None  # two views at the held height: how far apart
+
+
+def test_an_unseen_crane_is_predicted_at_its_last_position_for_a_while() -> None:
+    crane_localizer = localizer(predict_for_s=3.0)
+    (fix,) = crane_localizer.step(T0, sightings({"a": CRANE_1}, ("c1", "c3")))
+    for second in (1, 2, 3):
+        (held,) = crane_localizer.step(T0 + timedelta(seconds=second), {"c1": [], "c3": []})
+        assert held.quality == "predicted"
+        assert held.cameras == ()
+        assert held.residual_mm is None
+        assert (held.x, held.y, held.z) == (fix.x, fix.y, fix.z)
+    assert crane_localizer.step(T0 + timedelta(seconds=4), {}) == []
+
+
+def test_doors_unmatched_tracks_and_tracks_without_both_tips_are_not_cranes() -> None:
+    at = pixel("c3", CRANE_1)
+    coasting = crane_track(7, at)
+    coasting = Track(**{**coasting.__dict__, "frames_since_update": 1})
+    one_tip = crane_track(8, at)
+    one_tip.keypoints[2, 2] = 0.0
+    tracks = {
+        "c1": [crane_track(1, pixel("c1", CRANE_1))],
+        "c3": [crane_track(2, at, class_id=1), coasting, one_tip],
+    }
+    (fact,) = localizer().step(T0, tracks)
+    assert fact.quality == "single_view"
+    assert fact.cameras == ("c1",)
+
+
+def test_a_stray_track_that_fits_no_crane_is_left_unassigned() -> None:
+    crane_localizer = localizer()
+    tracks = sightings({"a": CRANE_1, "b": CRANE_2}, ("c1", "c3"))
+    tracks["c3"].append(crane_track(9, (600.0, 30.0)))  # a reflection high on the far wall
+    facts = by_crane(crane_localizer.step(T0, tracks))
+    assert all(f.quality == "multi_view" for f in facts.values())  # type: ignore[attr-defined]
+    assert crane_localizer.last_assignment is not None
+    assert [o.track_id for o in crane_localizer.last_assignment.unassigned] == [9]
+
+
+def test_the_rail_order_must_list_the_rails_cranes() -> None:
+    with pytest.raises(LocalizationError, match="bay-1"):
+        CraneLocalizer(SITE, x_order={"bay-1": ("crane-1", "crane-3")})
+
+
+def test_tracks_from_a_camera_the_site_lacks_are_refused() -> None:
+    with pytest.raises(LocalizationError, match="c9"):
+        localizer().step(T0, {"c9": [crane_track(1, (100.0, 100.0))]})

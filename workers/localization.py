@@ -1,0 +1,797 @@
+"""Floor localization: each crane's 3-D position on the floorplan, per time step (paper 3.2.1).
+
+Two floor models, both calibrated from the same survey (``backend.domain.calibration``) and
+selected by the site's ``localization`` field (``floor_model``):
+
+- ``HomographyModel``, the paper's: equation 2 puts the representative point p seen by camera c
+  at height z on the floor at ``q_c(z) = H_c (p + z zhat_c)``; equation 3 takes the height that
+  makes the views agree best, ``z = argmin_z min_(x,y) sum_c ||q_c(z) - (x, y)||^2`` (the inner
+  minimum is the mean of the q_c, so this is the spread of the q_c about their mean), over
+  [0, site height], and (x, y) = the mean of the q_c at that z. Each q_c(z) is a ratio of
+  linear functions of z, so the objective is minimised on a grid and polished by Gauss-Newton
+  (``solve_equation3``).
+- ``ProjectiveModel``: each camera's full 3x4 matrix P, linear triangulation (DLT by SVD,
+  Hartley and Zisserman 12.2) polished by Gauss-Newton on the pixel error
+  (``triangulate``). A point at known height projected through known cameras is recovered
+  exactly by both triangulation and, at z = 0, by the paper's model; at height the paper's
+  constant zhat is biased (``backend.domain.calibration``'s docstring has the figures).
+
+For every model a fix carries ``residual_mm``: the RMS over the views of the distance between
+each view's own (x, y) at the fix's height (eq. 2 for the paper's model, P inverted at that z
+for the projective one) and the fix's (x, y): how far the cameras disagree, in mm.
+
+``CraneLocalizer`` turns per-camera tracks (``workers.tracking``) into ``CranePosition`` facts,
+one per crane and time step, associating tracks with the site's fixed set of cranes (see its
+docstring: identities come from the cranes' order along their rails, never from a track id).
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from datetime import datetime
+from typing import Literal, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from backend.domain.events import CranePosition
+from backend.domain.site import Camera, Site
+from workers.detections import CRANE
+from workers.tracking import Track
+
+FloatArray = NDArray[np.float64]
+Role = Literal["longitudinal", "transverse"]
+Quality = Literal["multi_view", "single_view", "predicted"]
+
+HEIGHT_GRID_STEP_MM = 250.0
+"""Equation 3 is first minimised on this grid of heights, then polished."""
+
+
+class LocalizationError(ValueError):
+    """A site or an input that cannot be localized with (the message names the camera)."""
+
+
+@dataclass(frozen=True)
+class View:
+    """One camera's sighting of one object at one instant: its representative point, px."""
+
+    camera_id: str
+    pixel: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class FloorFix:
+    """Where a set of views puts the object (mm, floorplan frame), and how well they agree."""
+
+    x_mm: float
+    y_mm: float
+    z_mm: float
+    residual_mm: float
+    """RMS over the views of ||view's own (x, y) at z_mm - (x_mm, y_mm)|| (module docstring)."""
+    cameras: tuple[str, ...]
+    reprojection_px: float | None = None
+    """RMS pixel error of the 3-D point in the views (projective model only)."""
+
+
+# --- the paper's model: equations 2 and 3 ----------------------------------------------------
+
+
+def equation2(
+    homography: ArrayLike, zhat: ArrayLike, pixel: ArrayLike, z_mm: ArrayLike
+) -> FloatArray:
+    """Eq. 2, ``q(z) = H (p + z zhat)``: (x, y) mm on the floor for one pixel at each z.
+
+    ``pixel`` (2,), ``z_mm`` scalar or (M,) -> (M, 2) (or (1, 2) for a scalar z).
+    """
+    h = np.asarray(homography, dtype=np.float64)
+    p = np.asarray(pixel, dtype=np.float64)
+    d = np.asarray(zhat, dtype=np.float64)
+    z = np.atleast_1d(np.asarray(z_mm, dtype=np.float64))
+    points = np.column_stack([p[0] + z * d[0], p[1] + z * d[1], np.ones_like(z)])
+    mapped = points @ h.T
+    result: FloatArray = mapped[:, :2] / mapped[:, 2:]
+    return result
+
+
+def _equation2_coefficients(
+    homographies: FloatArray, zhats: FloatArray, pixels: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Per view, q(z) = (a + z b) / (c + z d): a, b (n, 2) and c, d (n,)."""
+    base = np.column_stack([pixels, np.ones(len(pixels))])  # (n, 3)
+    shift = np.column_stack([zhats, np.zeros(len(zhats))])
+    num_a = np.einsum("nij,nj->ni", homographies, base)
+    num_b = np.einsum("nij,nj->ni", homographies, shift)
+    return num_a[:, :2], num_b[:, :2], num_a[:, 2], num_b[:, 2]
+
+
+def solve_equation3(
+    homographies: ArrayLike,
+    zhats: ArrayLike,
+    pixels: ArrayLike,
+    z_range_mm: tuple[float, float],
+    *,
+    grid_step_mm: float = HEIGHT_GRID_STEP_MM,
+    iterations: int = 8,
+) -> tuple[float, FloatArray, FloatArray]:
+    """Eq. 3 for n >= 2 views: (z, (x, y) = mean of q_c(z), (n, 2) the q_c(z)).
+
+    ``homographies`` (n, 3, 3), ``zhats`` (n, 2), ``pixels`` (n, 2). z is the minimiser over
+    ``z_range_mm`` (inclusive) of ``f(z) = sum_c ||q_c(z) - mean_c q_c(z)||^2``: the best point
+    of a grid, then Gauss-Newton steps kept inside the range (each q_c is smooth in z and close
+    to linear, so a few steps reach the minimum to well under a millimetre).
+    """
+    hs = np.asarray(homographies, dtype=np.float64).reshape(-1, 3, 3)
+    ds = np.asarray(zhats, dtype=np.float64).reshape(-1, 2)
+    ps = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+    if not len(hs) == len(ds) == len(ps) or len(ps) < 2:
+        raise LocalizationError("equation 3 needs the same number (two or more) of H, zhat, p")
+    low, high = z_range_mm
+    a, b, c, d = _equation2_coefficients(hs, ds, ps)
+    grid = np.linspace(low, high, max(2, int(np.ceil((high - low) / grid_step_mm)) + 1))
+    numerator = a[:, None, :] + grid[None, :, None] * b[:, None, :]
+    q = numerator / (c[:, None] + grid[None, :] * d[:, None])[:, :, None]  # (n, M, 2)
+    spread = ((q - q.mean(axis=0)) ** 2).sum(axis=(0, 2))
+    z = float(grid[int(np.argmin(spread))])
+    for _ in range(iterations):
+        denominator = c + z * d
+        qz = (a + z * b) / denominator[:, None]
+        dq = (b * c[:, None] - a * d[:, None]) / (denominator**2)[:, None]
+        r = qz - qz.mean(axis=0)
+        j = dq - dq.mean(axis=0)
+        curvature = float((j * j).sum())
+        if curvature <= 0:
+            break
+        step = -float((r * j).sum()) / curvature
+        z_next = min(max(z + step, low), high)
+        if abs(z_next - z) < 1e-6:
+            z = z_next
+            break
+        z = z_next
+    qz = (a + z * b) / (c + z * d)[:, None]
+    return z, qz.mean(axis=0), qz
+
+
+# --- the projective model: linear triangulation ---------------------------------------------
+
+
+def triangulate(
+    projections: ArrayLike, pixels: ArrayLike, *, iterations: int = 5
+) -> tuple[FloatArray, FloatArray]:
+    """The 3-D point (3,) mm seen at ``pixels`` (n, 2) through ``projections`` (n, 3, 4).
+
+    Linear triangulation: each view gives ``u P3 - P1`` and ``v P3 - P2`` (rows scaled to unit
+    norm), the point is the right singular vector of the smallest singular value; then
+    Gauss-Newton on the pixel error (the maximum-likelihood point for equal pixel noise).
+    Returns (point, (n,) pixel error per view). Exact for noise-free pixels.
+    """
+    ps = np.asarray(projections, dtype=np.float64).reshape(-1, 3, 4)
+    uv = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+    if len(ps) != len(uv) or len(uv) < 2:
+        raise LocalizationError("triangulation needs the same number (two or more) of P, pixels")
+    rows = np.concatenate(
+        [uv[:, :1] * ps[:, 2] - ps[:, 0], uv[:, 1:] * ps[:, 2] - ps[:, 1]], axis=0
+    )
+    rows /= np.linalg.norm(rows, axis=1, keepdims=True)
+    _, _, vt = np.linalg.svd(rows)
+    homogeneous = vt[-1]
+    if abs(homogeneous[3]) < 1e-15:
+        raise LocalizationError("the views' rays are parallel: no point to triangulate")
+    point = homogeneous[:3] / homogeneous[3]
+    for _ in range(iterations):
+        projected = ps[:, :, :3] @ point + ps[:, :, 3]  # (n, 3)
+        w = projected[:, 2:]
+        residual = (projected[:, :2] / w - uv).ravel()
+        jac = (ps[:, :2, :3] * w[:, :, None] - projected[:, :2, None] * ps[:, 2:3, :3]) / (
+            w[:, :, None] ** 2
+        )
+        jac = jac.reshape(-1, 3)
+        try:
+            step = np.linalg.solve(jac.T @ jac, -jac.T @ residual)
+        except np.linalg.LinAlgError:
+            break
+        point = point + step
+        if float(np.linalg.norm(step)) < 1e-6:
+            break
+    projected = ps[:, :, :3] @ point + ps[:, :, 3]
+    errors = np.linalg.norm(projected[:, :2] / projected[:, 2:] - uv, axis=1)
+    return point, errors
+
+
+def floor_at_height_projective(projection: ArrayLike, pixel: ArrayLike, z_mm: float) -> FloatArray:
+    """(x, y) mm of the point at height ``z_mm`` seen at ``pixel`` through P (exact)."""
+    p = np.asarray(projection, dtype=np.float64)
+    plane = np.column_stack([p[:, 0], p[:, 1], p[:, 2] * z_mm + p[:, 3]])
+    u, v = np.asarray(pixel, dtype=np.float64)
+    mapped = np.linalg.solve(plane, np.array([u, v, 1.0]))
+    result: FloatArray = mapped[:2] / mapped[2]
+    return result
+
+
+# --- the models behind one interface --------------------------------------------------------
+
+
+class FloorModel(Protocol):
+    """A calibrated way from pixels of several cameras to the floorplan (module docstring)."""
+
+    name: str
+
+    def locate(self, views: Sequence[View], z_range_mm: tuple[float, float]) -> FloorFix:
+        """The 3-D position two or more views agree on, height kept inside ``z_range_mm``."""
+        ...
+
+    def floor_at_height(self, view: View, z_mm: float) -> tuple[float, float]:
+        """Where one view puts the object if it is at height ``z_mm`` (no height estimated)."""
+        ...
+
+
+class HomographyModel:
+    """The paper's model: eq. 2 per view, eq. 3 for the height, the mean of the q_c for xy."""
+
+    name = "homography"
+
+    def __init__(self, cameras: Sequence[Camera]) -> None:
+        self._h = {c.id: c.homography_matrix for c in cameras}
+        self._zhat = {c.id: np.asarray(c.vertical_displacement, dtype=np.float64) for c in cameras}
+
+    def locate(self, views: Sequence[View], z_range_mm: tuple[float, float]) -> FloorFix:
+        ids = [v.camera_id for v in views]
+        z, xy, q = solve_equation3(
+            np.array([self._h[i] for i in ids]),
+            np.array([self._zhat[i] for i in ids]),
+            np.array([v.pixel for v in views]),
+            z_range_mm,
+        )
+        residual = float(np.sqrt(np.mean(np.sum((q - xy) ** 2, axis=1))))
+        return FloorFix(float(xy[0]), float(xy[1]), z, residual, tuple(ids))
+
+    def floor_at_height(self, view: View, z_mm: float) -> tuple[float, float]:
+        x, y = equation2(self._h[view.camera_id], self._zhat[view.camera_id], view.pixel, z_mm)[0]
+        return float(x), float(y)
+
+
+class ProjectiveModel:
+    """Each camera's 3x4 P: linear triangulation, exact inversion at a known height."""
+
+    name = "projective"
+
+    def __init__(self, cameras: Sequence[Camera]) -> None:
+        missing = [c.id for c in cameras if c.projection is None]
+        if missing:
+            raise LocalizationError(
+                f"the projective model needs every camera's 3x4 projection; "
+                f"camera {', '.join(missing)} has none (calibrate with points of known height)"
+            )
+        self._p = {c.id: np.asarray(c.projection, dtype=np.float64) for c in cameras}
+
+    def locate(self, views: Sequence[View], z_range_mm: tuple[float, float]) -> FloorFix:
+        ids = [v.camera_id for v in views]
+        pixels = [v.pixel for v in views]
+        point, errors = triangulate(np.array([self._p[i] for i in ids]), np.array(pixels))
+        low, high = z_range_mm
+        z = float(point[2])
+        held = min(max(z, low), high)
+        per_view = np.array(
+            [
+                floor_at_height_projective(self._p[i], p, held)
+                for i, p in zip(ids, pixels, strict=True)
+            ]
+        )
+        if low <= z <= high:
+            xy = point[:2]
+        else:  # physically impossible height: hold it at the limit, xy from the views there
+            z = min(max(z, low), high)
+            xy = per_view.mean(axis=0)
+        residual = float(np.sqrt(np.mean(np.sum((per_view - xy) ** 2, axis=1))))
+        return FloorFix(
+            float(xy[0]),
+            float(xy[1]),
+            z,
+            residual,
+            tuple(ids),
+            reprojection_px=float(np.sqrt(np.mean(errors**2))),
+        )
+
+    def floor_at_height(self, view: View, z_mm: float) -> tuple[float, float]:
+        x, y = floor_at_height_projective(self._p[view.camera_id], view.pixel, z_mm)
+        return float(x), float(y)
+
+
+def floor_model(
+    site: Site, kind: Literal["homography", "projective"] | None = None
+) -> HomographyModel | ProjectiveModel:
+    """The site's floor model (its ``localization`` field), or the one named by ``kind``."""
+    chosen = site.localization if kind is None else kind
+    if chosen == "projective":
+        return ProjectiveModel(site.cameras)
+    return HomographyModel(site.cameras)
+
+
+# --- association of tracks to the site's cranes, and telemetry ------------------------------
+
+
+@dataclass(frozen=True)
+class AssociationSettings:
+    """How tracks are matched to cranes (``CraneLocalizer``). Distances in mm, times in s."""
+
+    max_speed_mm_s: float = 1500.0
+    """The fastest a crane's representative point moves over the floor (bridge and trolley)."""
+    gate_slack_mm: float = 3000.0
+    """Added to max_speed x elapsed time: what localization noise may add to a step."""
+    max_residual_mm: float = 2500.0
+    """Views disagreeing more than this (at their best-fitting height) cannot be one crane."""
+    consistent_residual_mm: float = 1200.0
+    """Below this a crane's kept track bindings are accepted without a new search."""
+    single_view_cost_mm: float = 1000.0
+    """What a crane seen by views of one role costs (its disagreement is unknown)."""
+    unassigned_cost_mm: float = 3000.0
+    """What leaving a crane track unexplained costs (a false detection, or another object)."""
+    rebinding_cost_mm: float = 500.0
+    """What moving a track off the crane it was bound to costs (identities are sticky)."""
+    motion_cost_mm: float = 1000.0
+    """What a crane's move since its last reported position costs per unit of ``moved / (noise
+    of that position + typical_speed_mm_s * elapsed)``: a jump costs much right after a good
+    sighting, little after a long absence or from a one-view guess."""
+    motion_noise_mm: float = 500.0
+    """How far a multi-view position may be off, for the motion cost."""
+    held_height_noise_mm: float = 3000.0
+    """How far a one-view position at the last multi-view height may be off."""
+    assumed_height_noise_mm: float | None = None
+    """How far a one-view position at ``initial_height_mm`` (no fix yet) may be off; None: the
+    floorplan's length (a ray at an assumed height can end anywhere along the yard)."""
+    typical_speed_mm_s: float = 1000.0
+    height_noise_mm: float = 300.0
+    """How far a multi-view height may be off, for the height's share of the motion cost."""
+    hoist_speed_mm_s: float = 150.0
+    """A typical hoist speed: the height changes slowly (the paper shop's hoists: 150 mm/s)."""
+    first_sighting_cost_mm: float = 500.0
+    """What giving observations to a crane never seen before costs (instead of its motion)..."""
+    rail_prior_cost_mm: float = 1000.0
+    """... plus this times the distance in x from its share of the rails, over the yard's
+    length: before a crane is first seen, the k-th of n cranes on a rail is expected near
+    x = length * (k + 1/2) / n."""
+    height_tolerance_mm: float = 1500.0
+    """Views of one role are one crane only if their fit lies this close to its last height."""
+    initial_height_mm: float = 0.0
+    """The height a crane seen by one view only is assumed at before any multi-view fix."""
+    predict_for_s: float = 5.0
+    """How long an unseen crane is still reported (at its last position, 'predicted')."""
+    binding_memory_s: float = 30.0
+    """How long a track's binding to a crane is remembered after the track was last seen."""
+
+
+@dataclass(frozen=True)
+class Observation:
+    """A crane track of one camera at this time step, with its representative point."""
+
+    camera_id: str
+    track_id: int
+    pixel: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class _Position:
+    x_mm: float
+    y_mm: float
+    z_mm: float
+    time: datetime
+    noise_mm: float
+    """How far from the truth this position may be (multi-view: little; one view: more)."""
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    """A set of observations (at most one per camera) explained as one crane."""
+
+    cost: float
+    x_mm: float
+    y_mm: float
+    z_mm: float
+    residual_mm: float | None
+    quality: Quality
+    cameras: tuple[str, ...]
+
+
+@dataclass
+class _Binding:
+    crane: str | None
+    seen: datetime
+
+
+@dataclass(frozen=True)
+class StepAssignment:
+    """Which observations the last step gave each crane (for inspection and tests)."""
+
+    observations: Mapping[str, tuple[Observation, ...]]
+    unassigned: tuple[Observation, ...]
+    searched: bool
+    """True if the step searched all assignments; False if the kept bindings were accepted."""
+
+
+@dataclass
+class CraneLocalizer:
+    """Per time step: per-camera crane tracks in, one ``CranePosition`` per crane out.
+
+    Identities. The site's cranes are a fixed set, and cranes on one set of rails can never pass
+    each other, so their order along x is their identity: ``x_order`` lists, per rail, the crane
+    ids from low x to high x (default: the site's order of the cranes on that rail; the paper
+    shop's file lists crane-1 first, but the twin parks crane-2 at the low-x end, so pass it).
+    Each step searches the assignment of the observations (each camera's matched crane tracks
+    with both arm tips seen) to the cranes, at most one observation per camera and crane, that
+    minimises
+
+        sum over cranes of  number of views * their disagreement at the best-fitting height
+                            + single_view_cost_mm if the views are not of both roles
+                            + motion_cost_mm * distance from its last reported position
+                              / (that position's noise + typical_speed_mm_s * time since)
+                            + motion_cost_mm * height change since its last multi-view fix
+                              / (height_noise_mm + hoist_speed_mm_s * time since)
+                            (a crane never reported: first_sighting_cost_mm plus
+                             rail_prior_cost_mm * |x - its share of the rails| / length)
+        + unassigned_cost_mm per observation left out
+        + rebinding_cost_mm per observation moved off the crane its track was bound to
+
+    subject to: the x order of every rail holds (with unseen cranes at their last reported
+    position); no crane moves further from its last multi-view fix than ``max_speed_mm_s``
+    times the time since then plus ``gate_slack_mm``; no set of views disagrees by more than
+    ``max_residual_mm``; views of one role only (two longitudinal cameras facing each other,
+    whose rays can almost meet by accident) count together only if their best fit lies within
+    ``height_tolerance_mm`` of the crane's last multi-view height. A per-camera track that
+    swaps objects is thus outvoted by the other views, or by continuity and the rail order when
+    a camera sees a crane alone. When every observation's track is already bound and the bound
+    assignment is feasible and consistent (residuals under ``consistent_residual_mm``), it is
+    kept without the search. The search enumerates (observations per camera + 1) ** cranes
+    choices per camera: fine for the two cranes of a rail, not for ten.
+
+    Telemetry, per crane and step (``CranePosition``):
+
+    - ``multi_view``: at least one longitudinal and one transverse camera saw the crane; x, y,
+      z are the floor model's fix (eq. 3, or triangulation), ``residual_mm`` the views'
+      disagreement, ``cameras`` those views.
+    - ``single_view``: the views that saw it are of one role only (usually one camera). No
+      height is estimated: z is the crane's last multi-view height (or ``initial_height_mm``
+      before the first), and x, y are where the views put a point at that height (their mean;
+      for the paper's model eq. 2 at z). ``residual_mm`` is their disagreement when two views
+      of one role saw it, else absent. x and y are then only as good as that assumed height, and
+      are clamped to the floorplan (at a wrong height a far view can put it outside).
+    - ``predicted``: no camera saw it this step; x, y, z are its last reported position, for
+      up to ``predict_for_s`` after it was last seen; ``cameras`` is empty. Later: nothing.
+    """
+
+    site: Site
+    model: FloorModel | None = None
+    x_order: Mapping[str, Sequence[str]] | None = None
+    settings: AssociationSettings = field(default_factory=AssociationSettings)
+
+    def __post_init__(self) -> None:
+        if self.model is None:
+            self.model = floor_model(self.site)
+        self._roles: dict[str, Role] = {c.id: c.role for c in self.site.cameras}
+        self._cranes: tuple[str, ...] = self.site.crane_ids
+        rails: dict[str, list[str]] = {}
+        for crane in self.site.cranes:
+            rails.setdefault(crane.rail, []).append(crane.id)
+        orders: dict[str, tuple[str, ...]] = {}
+        for rail, members in rails.items():
+            given = None if self.x_order is None else self.x_order.get(rail)
+            if given is not None and sorted(given) != sorted(members):
+                raise LocalizationError(
+                    f"x_order of rail {rail!r} must list its cranes {sorted(members)}, "
+                    f"got {list(given)}"
+                )
+            orders[rail] = tuple(members if given is None else given)
+        self._orders = tuple(o for o in orders.values() if len(o) > 1)
+        width = self.site.floorplan.width_mm
+        self._prior_x = {
+            crane: width * (k + 0.5) / len(order)
+            for order in orders.values()
+            for k, crane in enumerate(order)
+        }
+        self._floor_length = max(width, self.site.floorplan.depth_mm)
+        self._state: dict[str, _Position] = {}
+        """Each crane's last reported position (predictions, the rail order of unseen cranes)."""
+        self._fixes: dict[str, _Position] = {}
+        """Each crane's last multi-view fix: the height held for one view, continuity gates."""
+        self._bindings: dict[tuple[str, int], _Binding] = {}
+        self._z_range = (0.0, float(self.site.floorplan.height_mm))
+        self.last_assignment: StepAssignment | None = None
+
+    # ----------------------------------------------------------------------------------------
+
+    def step(self, time: datetime, tracks: Mapping[str, Sequence[Track]]) -> list[CranePosition]:
+        """One synchronised time step: every camera's tracks reported for its frame at ``time``.
+
+        Cameras without a frame at ``time`` are simply absent from ``tracks``. Returns the
+        cranes' positions, in the site's crane order (a crane not seen for longer than
+        ``predict_for_s``, or never seen, is left out).
+        """
+        observations = observations_from_tracks(tracks)
+        unknown = sorted({o.camera_id for o in observations} - set(self._roles))
+        if unknown:
+            raise LocalizationError(f"tracks from camera(s) not in the site: {', '.join(unknown)}")
+        chosen, searched = self._associate(time, observations)
+        assigned = {o for group in chosen.values() for o in group[0]}
+        self.last_assignment = StepAssignment(
+            {crane: group[0] for crane, group in chosen.items()},
+            tuple(o for o in observations if o not in assigned),
+            searched,
+        )
+        for o in observations:
+            crane = next((c for c, (group, _) in chosen.items() if o in group), None)
+            self._bindings[(o.camera_id, o.track_id)] = _Binding(crane, time)
+        memory = self.settings.binding_memory_s
+        self._bindings = {
+            key: b for key, b in self._bindings.items() if (time - b.seen).total_seconds() <= memory
+        }
+        facts: list[CranePosition] = []
+        for crane in self._cranes:
+            group = chosen.get(crane)
+            if group is not None and group[0]:
+                candidate = group[1]
+                if candidate.quality == "multi_view":
+                    noise = self.settings.motion_noise_mm
+                elif crane in self._fixes:
+                    noise = self.settings.held_height_noise_mm
+                else:
+                    noise = self.settings.assumed_height_noise_mm or self._floor_length
+                position = _Position(candidate.x_mm, candidate.y_mm, candidate.z_mm, time, noise)
+                self._state[crane] = position
+                if candidate.quality == "multi_view":
+                    self._fixes[crane] = position
+                facts.append(
+                    CranePosition(
+                        time=time,
+                        crane=crane,
+                        x=candidate.x_mm,
+                        y=candidate.y_mm,
+                        z=candidate.z_mm,
+                        region=self._region(candidate.x_mm, candidate.y_mm),
+                        cameras=candidate.cameras,
+                        residual_mm=candidate.residual_mm,
+                        quality=candidate.quality,
+                    )
+                )
+                continue
+            state = self._state.get(crane)
+            if state is None or (time - state.time).total_seconds() > self.settings.predict_for_s:
+                continue
+            facts.append(
+                CranePosition(
+                    time=time,
+                    crane=crane,
+                    x=state.x_mm,
+                    y=state.y_mm,
+                    z=state.z_mm,
+                    region=self._region(state.x_mm, state.y_mm),
+                    cameras=(),
+                    quality="predicted",
+                )
+            )
+        return facts
+
+    def _region(self, x: float, y: float) -> str | None:
+        region = self.site.region_at(x, y)
+        return None if region is None else region.name
+
+    # ----------------------------------------------------------------------------------------
+
+    def _associate(
+        self, time: datetime, observations: Sequence[Observation]
+    ) -> tuple[dict[str, tuple[tuple[Observation, ...], _Candidate]], bool]:
+        cache: dict[tuple[str, tuple[Observation, ...]], _Candidate | None] = {}
+
+        def candidate(crane: str, group: tuple[Observation, ...]) -> _Candidate | None:
+            key = (crane, group)
+            if key not in cache:
+                cache[key] = self._candidate(time, crane, group)
+            return cache[key]
+
+        kept = self._kept_assignment(observations)
+        if kept is not None:
+            groups, _ = kept
+            result = self._evaluate(groups, candidate)
+            if result is not None and all(
+                c.residual_mm is None or c.residual_mm <= self.settings.consistent_residual_mm
+                for _, c in result.values()
+            ):
+                return result, False
+        return self._search(observations, candidate), True
+
+    def _kept_assignment(
+        self, observations: Sequence[Observation]
+    ) -> tuple[dict[str, tuple[Observation, ...]], list[Observation]] | None:
+        """The assignment the tracks' bindings give, if every track is bound and it is valid."""
+        groups: dict[str, list[Observation]] = {c: [] for c in self._cranes}
+        unassigned: list[Observation] = []
+        for o in observations:
+            binding = self._bindings.get((o.camera_id, o.track_id))
+            if binding is None:
+                return None
+            if binding.crane is None:
+                unassigned.append(o)
+                continue
+            if any(g.camera_id == o.camera_id for g in groups[binding.crane]):
+                return None
+            groups[binding.crane].append(o)
+        return {c: tuple(g) for c, g in groups.items()}, unassigned
+
+    def _evaluate(
+        self,
+        groups: Mapping[str, tuple[Observation, ...]],
+        candidate: _CandidateFn,
+    ) -> dict[str, tuple[tuple[Observation, ...], _Candidate]] | None:
+        result: dict[str, tuple[tuple[Observation, ...], _Candidate]] = {}
+        for crane, group in groups.items():
+            if not group:
+                continue
+            found = candidate(crane, group)
+            if found is None:
+                return None
+            result[crane] = (group, found)
+        if not self._order_holds({c: r[1].x_mm for c, r in result.items()}):
+            return None
+        return result
+
+    def _search(
+        self, observations: Sequence[Observation], candidate: _CandidateFn
+    ) -> dict[str, tuple[tuple[Observation, ...], _Candidate]]:
+        """The least-cost feasible assignment (class docstring), by enumeration."""
+        cranes = self._cranes
+        by_camera: dict[str, list[Observation]] = {}
+        for o in observations:
+            by_camera.setdefault(o.camera_id, []).append(o)
+        options_per_camera: list[list[tuple[Observation | None, ...]]] = []
+        for seen in by_camera.values():
+            slots: list[Observation | None] = [*seen, None]
+            options_per_camera.append(
+                [
+                    combo
+                    for combo in itertools.product(slots, repeat=len(cranes))
+                    if len([o for o in combo if o is not None])
+                    == len({id(o) for o in combo if o is not None})
+                ]
+            )
+        settings = self.settings
+        best_cost = float("inf")
+        best: dict[str, tuple[tuple[Observation, ...], _Candidate]] = {}
+        for joint in itertools.product(*options_per_camera):
+            cost = 0.0
+            result: dict[str, tuple[tuple[Observation, ...], _Candidate]] = {}
+            feasible = True
+            for k, crane in enumerate(cranes):
+                members = tuple(o for combo in joint for o in (combo[k],) if o is not None)
+                if not members:
+                    continue
+                found = candidate(crane, members)
+                if found is None:
+                    feasible = False
+                    break
+                cost += found.cost
+                result[crane] = (members, found)
+                if cost >= best_cost:
+                    feasible = False
+                    break
+            if not feasible:
+                continue
+            # observations left out, or moved off the crane their track was bound to
+            owner = {o: crane for crane, (members, _) in result.items() for o in members}
+            for o in observations:
+                crane_of = owner.get(o)
+                if crane_of is None:
+                    cost += settings.unassigned_cost_mm
+                binding = self._bindings.get((o.camera_id, o.track_id))
+                if binding is not None and binding.crane not in (None, crane_of):
+                    cost += settings.rebinding_cost_mm
+            if cost >= best_cost:
+                continue
+            if not self._order_holds({c: r[1].x_mm for c, r in result.items()}):
+                continue
+            best_cost, best = cost, result
+        return best
+
+    def _candidate(
+        self, time: datetime, crane: str, group: tuple[Observation, ...]
+    ) -> _Candidate | None:
+        """Where ``group`` puts ``crane`` and what that costs; None if infeasible."""
+        assert self.model is not None
+        settings = self.settings
+        views = [View(o.camera_id, o.pixel) for o in group]
+        roles = {self._roles[o.camera_id] for o in group}
+        last_fix = self._fixes.get(crane)  # continuity is measured from trusted positions
+        width, depth = self.site.floorplan.width_mm, self.site.floorplan.depth_mm
+        cost = 0.0
+        fix: FloorFix | None = None
+        if len(views) > 1:
+            # Do the views see one point? The model's best fit says.
+            try:
+                fix = self.model.locate(views, self._z_range)
+            except (LocalizationError, np.linalg.LinAlgError):
+                return None
+            if fix.residual_mm > settings.max_residual_mm:
+                return None
+            # Views of one role can be nearly collinear (two longitudinal cameras facing each
+            # other along the yard): any two of their rays then almost meet. Their fit counts
+            # only at the height the crane is known to be at.
+            if len(roles) == 1 and (
+                last_fix is None or abs(fix.z_mm - last_fix.z_mm) > settings.height_tolerance_mm
+            ):
+                return None
+            cost += len(views) * fix.residual_mm
+        residual: float | None
+        if fix is not None and len(roles) == 2:
+            x, y, z, residual = fix.x_mm, fix.y_mm, fix.z_mm, fix.residual_mm
+            quality: Quality = "multi_view"
+            margin = settings.gate_slack_mm
+            if not (-margin <= x <= width + margin and -margin <= y <= depth + margin):
+                return None
+        else:
+            # No height from views of one role: the last one (or the assumed one) holds.
+            z = last_fix.z_mm if last_fix is not None else settings.initial_height_mm
+            try:
+                per_view = np.array([self.model.floor_at_height(v, z) for v in views])
+            except np.linalg.LinAlgError:
+                return None
+            x, y = (float(v) for v in per_view.mean(axis=0))
+            residual = (
+                float(np.sqrt(np.mean(np.sum((per_view - (x, y)) ** 2, axis=1))))
+                if len(views) > 1
+                else None
+            )
+            # at a wrong height one view may put the crane outside the building: it is inside
+            x, y = min(max(x, 0.0), width), min(max(y, 0.0), depth)
+            quality = "single_view"
+            cost += settings.single_view_cost_mm
+        if last_fix is not None:  # a hard gate, from the last trusted position
+            moved = float(np.hypot(x - last_fix.x_mm, y - last_fix.y_mm))
+            elapsed = (time - last_fix.time).total_seconds()
+            if moved > settings.max_speed_mm_s * elapsed + settings.gate_slack_mm:
+                return None
+            # hoists are slow: a height far from the last one is more likely a ghost crossing
+            # of two cranes' rays than a crane
+            climbed = abs(z - last_fix.z_mm)
+            scale = settings.height_noise_mm + settings.hoist_speed_mm_s * elapsed
+            cost += settings.motion_cost_mm * climbed / scale
+        last = self._state.get(crane)
+        if last is not None:  # a soft cost, from the last reported position, by its noise
+            moved = float(np.hypot(x - last.x_mm, y - last.y_mm))
+            elapsed = (time - last.time).total_seconds()
+            scale = last.noise_mm + settings.typical_speed_mm_s * elapsed
+            cost += settings.motion_cost_mm * moved / scale
+        else:
+            prior = settings.rail_prior_cost_mm * abs(x - self._prior_x[crane]) / width
+            cost += settings.first_sighting_cost_mm + prior
+        cameras = tuple(sorted(o.camera_id for o in group))
+        return _Candidate(cost, x, y, z, residual, quality, cameras)
+
+    def _order_holds(self, placed_x: Mapping[str, float]) -> bool:
+        """Every rail's cranes in their x order (unplaced cranes at their last position)."""
+        for order in self._orders:
+            xs = [
+                placed_x[c]
+                if c in placed_x
+                else (self._state[c].x_mm if c in self._state else None)
+                for c in order
+            ]
+            known = [x for x in xs if x is not None]
+            if any(b <= a for a, b in itertools.pairwise(known)):
+                return False
+        return True
+
+
+class _CandidateFn(Protocol):
+    def __call__(self, crane: str, group: tuple[Observation, ...]) -> _Candidate | None: ...
+
+
+def observations_from_tracks(tracks: Mapping[str, Sequence[Track]]) -> list[Observation]:
+    """Each camera's crane tracks matched this frame with a representative point."""
+    found = []
+    for camera_id, camera_tracks in tracks.items():
+        for track in camera_tracks:
+            if track.class_id != CRANE or not track.matched:
+                continue
+            point = track.representative_point
+            if point is None:
+                continue
+            found.append(Observation(camera_id, track.track_id, (float(point[0]), float(point[1]))))
+    return found
