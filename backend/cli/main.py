@@ -13,7 +13,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-SUBCOMMAND_MODULES = ("replay", "evaluate", "db", "demo", "serve", "calibrate")
+SUBCOMMAND_MODULES = ("replay", "evaluate", "db", "demo", "serve", "calibrate", "sim")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -91,14 +91,16 @@ thermal:
   heating_tau_s: 400
   cooling_tau_s_per_mm: 2.5
 camera_layout:
+  # Hung at 12 m, below the 14 m rails, so a crane parked near an end wall passes over a camera
+  # instead of filling its view. Rectilinear lenses: the renderer can distort, but the product's
+  # calibration (a homography and P) has no distortion model yet.
   cameras:
-    - {id: c1, role: longitudinal, position_mm: [500, 11400, 16000], target_mm: [30000, 11400, 0],
+    - {id: c1, role: longitudinal, position_mm: [500, 11400, 12000], target_mm: [30000, 11400, 0],
        horizontal_fov_deg: 70, width: 640, height: 480, fps: 1}
-    - {id: c2, role: longitudinal, position_mm: [66500, 11400, 16000], target_mm: [37000, 11400, 0],
+    - {id: c2, role: longitudinal, position_mm: [66500, 11400, 12000], target_mm: [37000, 11400, 0],
        horizontal_fov_deg: 70, width: 640, height: 480, fps: 1}
-    - {id: c3, role: transverse, position_mm: [33500, 300, 14000], target_mm: [33500, 16000, 0],
-       horizontal_fov_deg: 90, distortion: [-0.05, 0.0, 0.0, 0.0, 0.0], width: 640, height: 480,
-       fps: 1}
+    - {id: c3, role: transverse, position_mm: [33500, 300, 12000], target_mm: [33500, 16000, 0],
+       horizontal_fov_deg: 90, width: 640, height: 480, fps: 1}
 realism:
   sensor_noise_sigma: 3.0
   jpeg_quality: 70

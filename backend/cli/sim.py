@@ -1,0 +1,237 @@
+"""``forgetrace sim``: the digital twin's commands (DESIGN.md, 'Command line contracts').
+
+    forgetrace sim generate --scenario NAME|FILE --seed N [--duration D] --out DIR [--force]
+    forgetrace sim preview DIR [--count N]
+
+``generate`` writes a run folder (``sim.generate``): ``DIR/site.yaml`` (the calibrated site),
+``DIR/cameras/<id>.mp4``, ``DIR/truth/`` (events, facts and everything else the truth needs)
+and ``DIR/run.json``. D is ``2h``, ``90m``, ``45s`` or plain seconds; without it the
+scenario's own length. It refuses a DIR that is not empty unless ``--force`` (which removes a
+previous run's files there, and nothing else). ``preview`` writes a contact sheet per camera
+(``DIR/preview/<id>.png``, ground truth drawn over the frames) and prints their paths.
+
+Each sub-sub-command is one ``register_*`` function (its parser, with ``handler`` set to a
+function taking the parsed arguments and returning the exit code), listed in ``COMMANDS``:
+adding one is a function and a line. Exit codes: 0 on success, 2 for a usage error (unknown
+scenario, bad duration, a folder in the way), 1 when the twin itself fails.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from backend.cli.common import fail
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_BAD_INPUT = 2
+_DURATION = re.compile(r"^\s*(\d+(?:\.\d*)?|\.\d+)\s*([hms]?)\s*$", re.IGNORECASE)
+_UNIT_S = {"h": 3600.0, "m": 60.0, "s": 1.0, "": 1.0}
+
+
+def parse_duration(text: str) -> float:
+    """Seconds from ``2h``, ``90m``, ``45s`` or ``7200``; ``ValueError`` for anything else."""
+    match = _DURATION.match(text)
+    if not match:
+        raise ValueError(
+            f"not a duration: {text!r} (give hours, minutes or seconds: 2h, 90m, 45s or 7200)"
+        )
+    seconds = float(match.group(1)) * _UNIT_S[match.group(2).lower()]
+    if not math.isfinite(seconds) or seconds <= 0:
+        raise ValueError(f"a duration must be longer than zero: {text!r}")
+    return seconds
+
+
+def _duration(text: str) -> float:
+    try:
+        return parse_duration(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _workers(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"at least one worker: {text!r}")
+    return value
+
+
+def register_generate(commands: Any) -> None:
+    parser = commands.add_parser(
+        "generate",
+        help="simulate, render and calibrate a seeded day of the twin into a run folder",
+        description=(
+            "Simulate a scenario from a seed, render every camera into video with its realism "
+            "and faults, write the exact ground truth, and calibrate the cameras from a "
+            "surveyed set of landmarks with the product's own routine (DIR/site.yaml)."
+        ),
+    )
+    parser.add_argument(
+        "--scenario",
+        required=True,
+        metavar="NAME|FILE",
+        help="a built-in scenario (paper, demo) or a scenario YAML file",
+    )
+    parser.add_argument("--seed", required=True, type=int, metavar="N", help="the random seed")
+    parser.add_argument(
+        "--duration",
+        type=_duration,
+        metavar="D",
+        help="shop time to generate: 2h, 90m, 45s or seconds (default: the scenario's)",
+    )
+    parser.add_argument("--out", required=True, type=Path, metavar="DIR", help="the run folder")
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="write into a folder that is not empty, replacing a previous run's files",
+    )
+    parser.add_argument(
+        "--workers",
+        type=_workers,
+        metavar="N",
+        help="render processes (default: one per core)",
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    parser.set_defaults(handler=run_generate)
+
+
+def run_generate(args: argparse.Namespace) -> int:
+    from sim.generate import OUTPUTS, GenerateError, clear_run, generate
+    from sim.scenario import ScenarioError, load_scenario
+    from sim.video import VideoError
+
+    out: Path = args.out
+    if out.exists() and not out.is_dir():
+        return fail(f"--out {out}: exists and is not a folder")
+    if out.is_dir():
+        entries = sorted(p.name for p in out.iterdir())
+        if entries and not args.force:
+            shown = ", ".join(entries[:5]) + (", ..." if len(entries) > 5 else "")
+            return fail(
+                f"--out {out}: the folder is not empty ({shown}); choose an empty or new "
+                "folder, or pass --force to replace a previous run there"
+            )
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as exc:
+        return fail(f"--scenario: {exc}")
+    if args.force and out.is_dir():
+        clear_run(out)
+        leftover = [p.name for p in out.iterdir() if p.name not in OUTPUTS]
+        if leftover:
+            print(
+                f"forgetrace: keeping other files in {out}: {', '.join(leftover)}", file=sys.stderr
+            )
+    progress = None if args.quiet else _progress_printer()
+    try:
+        report = generate(scenario, args.seed, args.duration, out, progress, workers=args.workers)
+    except ScenarioError as exc:
+        return fail(f"--scenario {args.scenario}: {exc}")
+    except (GenerateError, VideoError, OSError) as exc:
+        print(f"forgetrace: sim generate failed: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    hours = report.duration_s / 3600
+    print(
+        f"generated {report.scenario!r}, seed {report.seed}: {hours:.2f} h of shop time from "
+        f"{report.start:%Y-%m-%d %H:%M} UTC, {len(report.cameras)} camera(s), {report.frames} "
+        f"frames in {report.wall_s:.1f} s ({report.realtime_factor:.0f}x real time)"
+    )
+    for camera in report.cameras:
+        faults = (
+            f", {camera.dropped} dropped, {camera.frozen} frozen"
+            if (camera.dropped or camera.frozen)
+            else ""
+        )
+        print(f"  {camera.video}: {camera.frames} frames{faults}")
+    for fit in report.calibration:
+        print(
+            f"  calibrated {fit.camera_id}: {fit.floor_points} floor points, {fit.height_points} "
+            f"height points, reprojection RMS {fit.reprojection_rms_px:.2f} px"
+        )
+    print(f"  site: {out / 'site.yaml'}; truth: {out / 'truth'}")
+    for warning in report.warnings:
+        print(f"forgetrace: warning: {warning}", file=sys.stderr)
+    return EXIT_OK
+
+
+def _progress_printer() -> Callable[[str, int, int], None]:
+    shown: dict[str, int] = {}
+
+    def show(stage: str, done: int, total: int) -> None:
+        percent = 100 * done // max(1, total)
+        if stage == "render" and done < total and percent - shown.get(stage, -100) < 10:
+            return
+        shown[stage] = percent
+        detail = f" {done}/{total} frames ({percent}%)" if stage == "render" else ""
+        print(f"sim generate: {stage}{detail}", file=sys.stderr, flush=True)
+
+    return show
+
+
+def register_preview(commands: Any) -> None:
+    parser = commands.add_parser(
+        "preview",
+        help="write a contact sheet of each camera of a run, with the ground truth drawn on it",
+        description=(
+            "For every DIR/cameras/<id>.mp4, a PNG grid of evenly spaced frames with the 2-D "
+            "ground truth of DIR/truth/annotations/<id>.jsonl drawn over them, in DIR/preview/."
+        ),
+    )
+    parser.add_argument("run", type=Path, metavar="DIR", help="a folder sim generate wrote")
+    parser.add_argument(
+        "--count", type=_workers, default=12, metavar="N", help="frames per sheet (default 12)"
+    )
+    parser.set_defaults(handler=run_preview)
+
+
+def run_preview(args: argparse.Namespace) -> int:
+    from sim.preview import preview_run
+
+    run: Path = args.run
+    if not (run / "cameras").is_dir():
+        return fail(f"{run}: not a generated run (no cameras/ folder); run `sim generate` first")
+    try:
+        sheets = preview_run(run, count=args.count)
+    except (ValueError, OSError) as exc:
+        return fail(f"{run}: {exc}")
+    if not sheets:
+        return fail(f"{run}: no videos in {run / 'cameras'}")
+    for sheet in sheets:
+        print(sheet)
+    return EXIT_OK
+
+
+def register_export(commands: Any) -> None:
+    from sim.datasets_cli import add_export_arguments
+
+    parser = commands.add_parser(
+        "export",
+        help="turn generated runs into training datasets (YOLO pose, activity clips)",
+        description="Export runs to the Ultralytics YOLO pose format or to activity clips.",
+    )
+    add_export_arguments(parser)
+
+
+COMMANDS: tuple[Callable[[Any], None], ...] = (register_generate, register_preview, register_export)
+"""Every ``forgetrace sim`` sub-command, in the order ``--help`` lists them."""
+
+
+def register(subparsers: Any) -> None:
+    """Add ``sim`` and its sub-commands to ``forgetrace``'s parser."""
+    parser = subparsers.add_parser(
+        "sim",
+        help="the digital twin: generate runs with ground truth, preview them",
+        description="The digital twin of the paper's forging shop.",
+    )
+    commands = parser.add_subparsers(dest="sim_command", required=True, metavar="SIM_COMMAND")
+    for add in COMMANDS:
+        add(commands)
