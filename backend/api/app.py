@@ -40,7 +40,10 @@ def create_app(store: EventStore, site: Site, snapshot_every: int = 1_000) -> Fa
             store.wake_waiters()
             follower.join(timeout=5)
 
-    app = FastAPI(title="forgetrace", version="0.1.0", lifespan=lifespan)
+    # No Swagger UI: its page loads scripts from a CDN, and forgetrace talks to loopback only.
+    app = FastAPI(
+        title="forgetrace", version="0.1.0", lifespan=lifespan, docs_url=None, redoc_url=None
+    )
     app.state.projector = projector
     app.state.store = store
 

@@ -164,3 +164,11 @@ def test_a_bad_instant_is_refused_naming_the_parameter(
 def test_a_bad_page_request_is_refused(client: TestClient) -> None:
     assert client.get("/api/events", params={"after": -1}).status_code == 422
     assert client.get("/api/events", params={"limit": 0}).status_code == 422
+
+
+def test_the_api_describes_itself_without_pages_that_load_from_the_internet(
+    client: TestClient,
+) -> None:
+    schema = client.get("/openapi.json").json()
+    assert {"/api/health", "/api/state", "/api/events"} <= set(schema["paths"])
+    assert client.get("/docs").status_code == 404
