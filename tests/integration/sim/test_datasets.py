@@ -387,7 +387,8 @@ def test_views_of_one_interval_share_its_id_and_hidden_views_are_left_out(
                 interval_id = f"day-a_{interval.crane}_{interval.start:%Y%m%dT%H%M%S}"
                 assert camera.camera_id not in views.get(interval_id, [])
     assert hidden > 0
-    assert summary.open_intervals == sum(not i.closed for i in read_run(runs.b).intervals) > 0
+    open_intervals = sum(not i.closed for r in (runs.a, runs.b) for i in read_run(r).intervals)
+    assert summary.open_intervals == open_intervals > 0
     assert {line["split"] for line in lines if line["run"] == "day-b"} <= {"val"}
     assert {line["split"] for line in lines if line["run"] == "day-a"} == {"train"}
 
