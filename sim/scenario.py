@@ -20,11 +20,11 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Annotated, Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from backend.domain.site import Site, SiteError, parse_site
 from backend.domain.timestamps import UtcTime
+from backend.domain.yaml_document import DocumentError, load_mapping, validation_messages
 from backend.sites import default_site
 from sim.camera import PinholeCamera
 from sim.kinematics import AxisLimits, CraneLimits
@@ -396,23 +396,15 @@ def builtin_scenarios() -> tuple[str, ...]:
 
 
 def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
+    """Parse and validate a scenario; errors name the source, line and field."""
     try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f"{source}: not valid YAML: {exc}") from exc
-    if not isinstance(data, dict):
-        raise ScenarioError(f"{source}: a scenario file must be a YAML mapping")
+        root, data = load_mapping(text, source, "a scenario file")
+    except DocumentError as exc:
+        raise ScenarioError(str(exc)) from exc
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
-        problems = []
-        for error in exc.errors():
-            path = ".".join(str(part) for part in error["loc"])
-            message = error["msg"].removeprefix("Value error, ")
-            if error["type"] == "extra_forbidden":
-                message = "unknown field (check its spelling)"
-            problems.append(f"{source}: {path}: {message}" if path else f"{source}: {message}")
-        raise ScenarioError("\n".join(problems)) from exc
+        raise ScenarioError(validation_messages(exc, root, source)) from exc
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:

@@ -17,7 +17,6 @@ from functools import cached_property
 from typing import Annotated, Any, Literal
 
 import numpy as np
-import yaml
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -26,6 +25,15 @@ from pydantic import (
     ValidationError,
     field_validator,
     model_validator,
+)
+from pydantic_core import ErrorDetails
+
+from backend.domain.yaml_document import (
+    DocumentError,
+    Loc,
+    format_path,
+    load_mapping,
+    validation_messages,
 )
 
 Point2 = tuple[float, float]
@@ -226,7 +234,7 @@ class _InconsistencyError(ValueError):
     """A cross-field problem, located at a field path so ``parse_site`` can name its line."""
 
     def __init__(self, loc: tuple[int | str, ...], problem: str) -> None:
-        super().__init__(f"{_format_path(loc)}: {problem}")
+        super().__init__(f"{format_path(loc)}: {problem}")
         self.loc = loc
         self.problem = problem
 
@@ -285,88 +293,18 @@ class SiteError(ValueError):
 def parse_site(text: str, source: str = "<site>") -> Site:
     """Parse and validate a site from YAML text. ``source`` names it in error messages."""
     try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f":{mark.line + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise SiteError(f"{source}{where}: not valid YAML: {problem}") from exc
-    if not isinstance(data, dict):
-        raise SiteError(f"{source}: a site file must be a YAML mapping at the top level")
-    duplicate = _duplicate_key(root)
-    if duplicate is not None:
-        key_line, key_path = duplicate
-        raise SiteError(f"{source}:{key_line}: {key_path}: duplicate key (only one can be meant)")
+        root, data = load_mapping(text, source, "a site file")
+    except DocumentError as exc:
+        raise SiteError(str(exc)) from exc
     try:
         return Site.model_validate(data)
     except ValidationError as exc:
-        messages = []
-        for error in exc.errors():
-            loc = tuple(error["loc"])
-            message = error["msg"].removeprefix("Value error, ")
-            cause = error.get("ctx", {}).get("error")
-            if isinstance(cause, _InconsistencyError):
-                loc, message = loc + cause.loc, cause.problem
-            if error["type"] == "extra_forbidden":
-                message = "unknown field (check its spelling)"
-            path = _format_path(loc)
-            line = _line_of(root, loc)
-            where = f"{source}:{line}" if line else source
-            messages.append(f"{where}: {path}: {message}" if path else f"{where}: {message}")
-        raise SiteError("\n".join(messages)) from exc
+        raise SiteError(validation_messages(exc, root, source, _to_inconsistent_field)) from exc
 
 
-def _format_path(loc: tuple[int | str, ...]) -> str:
-    text = ""
-    for part in loc:
-        text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else str(part))
-    return text
-
-
-def _duplicate_key(
-    node: yaml.Node | None, loc: tuple[int | str, ...] = ()
-) -> tuple[int, str] | None:
-    """(line, field path) of the first key repeated within one mapping, or None."""
-    if isinstance(node, yaml.MappingNode):
-        seen: set[str] = set()
-        for key, value in node.value:
-            if isinstance(key, yaml.ScalarNode):
-                if key.value in seen:
-                    return key.start_mark.line + 1, _format_path((*loc, key.value))
-                seen.add(key.value)
-                found = _duplicate_key(value, (*loc, key.value))
-                if found is not None:
-                    return found
-    elif isinstance(node, yaml.SequenceNode):
-        for index, item in enumerate(node.value):
-            found = _duplicate_key(item, (*loc, index))
-            if found is not None:
-                return found
-    return None
-
-
-def _line_of(node: yaml.Node | None, loc: tuple[int | str, ...]) -> int | None:
-    """The 1-based line of the YAML node at ``loc``, or of its deepest existing ancestor."""
-    if node is None:
-        return None
-    line: int = node.start_mark.line + 1
-    for part in loc:
-        child: yaml.Node | None = None
-        if isinstance(node, yaml.MappingNode) and isinstance(part, str):
-            for key, value in node.value:
-                if isinstance(key, yaml.ScalarNode) and key.value == part:
-                    child = value
-                    line = key.start_mark.line + 1
-                    break
-        elif (
-            isinstance(node, yaml.SequenceNode)
-            and isinstance(part, int)
-            and 0 <= part < len(node.value)
-        ):
-            child = node.value[part]
-            line = child.start_mark.line + 1
-        if child is None:
-            return line
-        node = child
-    return line
+def _to_inconsistent_field(error: ErrorDetails, loc: Loc, message: str) -> tuple[Loc, str]:
+    # Cross-field checks run on the whole site; their error says which field they are about.
+    cause = error.get("ctx", {}).get("error")
+    if isinstance(cause, _InconsistencyError):
+        return loc + cause.loc, cause.problem
+    return loc, message

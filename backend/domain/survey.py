@@ -25,7 +25,8 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from backend.domain.site import Identifier, _duplicate_key, _format_path, _line_of
+from backend.domain.site import Identifier
+from backend.domain.yaml_document import DocumentError, load_mapping, location, validation_messages
 
 Pixel = tuple[float, float]
 FloorXY = tuple[float, float]
@@ -116,43 +117,17 @@ class SurveyError(ValueError):
 def parse_survey(text: str, source: str = "<survey>") -> Survey:
     """Parse and validate a survey from YAML text. ``source`` names it in error messages."""
     try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f":{mark.line + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise SurveyError(f"{source}{where}: not valid YAML: {problem}") from exc
-    if not isinstance(data, dict):
-        raise SurveyError(f"{source}: a survey file must be a YAML mapping at the top level")
-    duplicate = _duplicate_key(root)
-    if duplicate is not None:
-        key_line, key_path = duplicate
-        raise SurveyError(f"{source}:{key_line}: {key_path}: duplicate key (only one can be meant)")
+        root, data = load_mapping(text, source, "a survey file")
+    except DocumentError as exc:
+        raise SurveyError(str(exc)) from exc
     try:
         return Survey.model_validate(data)
     except ValidationError as exc:
-        messages = []
-        for error in exc.errors():
-            loc = tuple(error["loc"])
-            message = error["msg"].removeprefix("Value error, ")
-            if error["type"] == "extra_forbidden":
-                message = "unknown field (check its spelling)"
-            messages.append(survey_location(root, source, loc) + f": {message}")
-        raise SurveyError("\n".join(messages)) from exc
+        raise SurveyError(validation_messages(exc, root, source)) from exc
 
 
-def survey_location(root: yaml.Node | str | None, source: str, loc: tuple[int | str, ...]) -> str:
-    """``"SOURCE:LINE: field.path"`` for a field of a survey (``root``: its text or YAML node)."""
-    if isinstance(root, str):
-        try:
-            root = yaml.compose(root, Loader=yaml.SafeLoader)
-        except yaml.YAMLError:
-            root = None
-    line = _line_of(root, loc)
-    where = f"{source}:{line}" if line else source
-    path = _format_path(loc)
-    return f"{where}: {path}" if path else where
+survey_location = location
+"""``"SOURCE:LINE: field.path"`` for a field of a survey (``root``: its text or YAML node)."""
 
 
 def survey_to_yaml(survey: Survey, header: str | None = None) -> str:

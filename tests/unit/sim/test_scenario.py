@@ -67,3 +67,16 @@ def test_a_bad_scenario_is_refused_naming_the_field(
 def test_an_unknown_scenario_name_lists_the_known_ones() -> None:
     with pytest.raises(ScenarioError, match=r"known: .*paper"):
         load_scenario("no-such-scenario")
+
+
+def test_a_typo_in_a_scenario_file_names_its_line_and_field() -> None:
+    text = yaml.safe_dump(_paper_data(), sort_keys=False).replace("fps:", "fsp:", 1)
+    line = next(n for n, row in enumerate(text.splitlines(), start=1) if row.startswith("fsp:"))
+    with pytest.raises(ScenarioError, match=rf"^bad.yaml:{line}: fsp: unknown field"):
+        parse_scenario(text, source="bad.yaml")
+
+
+def test_a_key_given_twice_in_a_scenario_file_is_refused() -> None:
+    text = yaml.safe_dump(_paper_data(), sort_keys=False) + "fps: 2\n"
+    with pytest.raises(ScenarioError, match=r"fps: duplicate key"):
+        parse_scenario(text, source="bad.yaml")
