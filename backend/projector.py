@@ -18,7 +18,7 @@ from datetime import datetime, timedelta
 
 from backend.domain.events import CranePosition
 from backend.domain.fsm import ShopState
-from backend.domain.projection import FoldKey, Projection, overlay_positions
+from backend.domain.projection import FoldKey, Projection, fold, overlay_positions
 from backend.domain.site import Site
 from backend.store.base import EventStore, StoredFact
 from backend.store.errors import StoreClosed
@@ -83,8 +83,10 @@ class LiveProjector:
     def current(self) -> ShopState:
         """The folded state with each crane at its latest (fresh) telemetry position."""
         with self._lock:
-            state = self.projection.state.copy()
-        return overlay_positions(state, self._latest_positions(None, state.at))
+            folded_at = self.projection.state.at
+        positions = self._latest_positions(None, folded_at)  # store I/O: outside the lock
+        with self._lock:
+            return overlay_positions(self.projection.state, positions)  # returns a copy
 
     def state_at(self, at: datetime) -> ShopState:
         """The state at a past (or future) instant: time travel."""
@@ -97,7 +99,7 @@ class LiveProjector:
             for entry in self.store.iter_between(start, at)
             if entry.position <= upto and (key is None or (entry.fact.time, entry.position) > key)
         ]
-        state = self.projection.state_at(at, tail) if tail else snapshot
+        state = fold(tail, self.site, initial=snapshot, until=at, derive=False).state
         shown = overlay_positions(state, self._latest_positions(at, state.at))
         shown.at = at
         return shown

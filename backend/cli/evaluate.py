@@ -31,10 +31,6 @@ TABLE_TOLERANCES_S: tuple[float, ...] = (0, 1, 2, 5, 10, 15, 20, 30, 33, 45, 60)
 """The rows the table for people shows when the default 0..60 s tolerances are used."""
 
 
-class EvaluateError(Exception):
-    """An input or output problem to report on stderr; the message names the file."""
-
-
 def register(subparsers: Any) -> None:
     """Add the ``evaluate`` parser to ``forgetrace``'s sub-commands."""
     parser = subparsers.add_parser(
@@ -86,11 +82,8 @@ def parse_tolerances(text: str) -> tuple[float, ...]:
 
 
 def read_derived_events(path: Path) -> list[DerivedEvent]:
-    """Every derived event in a JSONL file; ``EvaluateError`` names the file and the line."""
-    try:
-        return [event for _, event in read_jsonl(path, parse_derived)]
-    except UsageError as exc:
-        raise EvaluateError(str(exc)) from exc
+    """Every derived event in a JSONL file; ``UsageError`` names the file and the line."""
+    return [event for _, event in read_jsonl(path, parse_derived)]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -101,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
         report = evaluate(truth, detected, args.tolerances)
         if args.plot is not None:
             _write_plot(report, args.plot)
-    except EvaluateError as exc:
+    except UsageError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     if args.json:
@@ -118,7 +111,7 @@ def _write_plot(report: EvaluationReport, path: Path) -> None:
     try:
         write_validation_figure(report, path)
     except OSError as exc:
-        raise EvaluateError(f"{path}: cannot write the figure: {exc.strerror or exc}") from exc
+        raise UsageError(f"{path}: cannot write the figure: {exc.strerror or exc}") from exc
 
 
 def format_report(report: EvaluationReport, rows_s: tuple[float, ...] | None = None) -> str:
