@@ -301,8 +301,8 @@ class ProjectiveModel:
 def floor_model(
     site: Site, kind: Literal["homography", "projective"] | None = None
 ) -> HomographyModel | ProjectiveModel:
-    """The site's floor model (its ``localization`` field), or the one named by ``kind``."""
-    chosen = site.localization if kind is None else kind
+    """The site's floor model (``Site.floor_model_name``), or the one named by ``kind``."""
+    chosen = site.floor_model_name if kind is None else kind
     if chosen == "projective":
         return ProjectiveModel(site.cameras)
     return HomographyModel(site.cameras)
@@ -415,8 +415,7 @@ class CraneLocalizer:
 
     Identities. The site's cranes are a fixed set, and cranes on one set of rails can never pass
     each other, so their order along x is their identity: ``x_order`` lists, per rail, the crane
-    ids from low x to high x (default: the site's order of the cranes on that rail; the paper
-    shop's file lists crane-1 first, but the twin parks crane-2 at the low-x end, so pass it).
+    ids from low x to high x (default: the site's ``rail_order``, ``Site.cranes_along_x``).
     Each step searches the assignment of the observations (each camera's matched crane tracks
     with both arm tips seen) to the cranes, at most one observation per camera and crane, that
     minimises
@@ -469,11 +468,8 @@ class CraneLocalizer:
             self.model = floor_model(self.site)
         self._roles: dict[str, Role] = {c.id: c.role for c in self.site.cameras}
         self._cranes: tuple[str, ...] = self.site.crane_ids
-        rails: dict[str, list[str]] = {}
-        for crane in self.site.cranes:
-            rails.setdefault(crane.rail, []).append(crane.id)
         orders: dict[str, tuple[str, ...]] = {}
-        for rail, members in rails.items():
+        for rail, members in self.site.cranes_along_x().items():
             given = None if self.x_order is None else self.x_order.get(rail)
             if given is not None and sorted(given) != sorted(members):
                 raise LocalizationError(

@@ -160,9 +160,20 @@ class Site(_SiteModel):
     cranes: tuple[Crane, ...] = Field(min_length=1)
     furnace_doors: tuple[FurnaceDoor, ...] = ()
     thresholds: Thresholds
-    localization: Literal["homography", "projective"] = Field(
-        default="homography",
-        description="Floor localization model: the paper's eq. 2-3, or triangulation with P.",
+    localization: Literal["homography", "projective"] | None = Field(
+        default=None,
+        description=(
+            "Floor localization model: 'projective' (triangulation with each camera's P; on the "
+            "twin its median error is a third of the paper model's) or 'homography' (the "
+            "paper's eq. 2-3). Unset: projective when every camera has P, else homography."
+        ),
+    )
+    rail_order: dict[Identifier, tuple[Identifier, ...]] = Field(
+        default_factory=dict,
+        description=(
+            "Per rail set, its cranes from low x to high x (they cannot pass each other, so "
+            "this order is their identity); a rail not listed keeps the cranes' order above."
+        ),
     )
 
     @model_validator(mode="after")
@@ -187,6 +198,27 @@ class Site(_SiteModel):
                         f"vertex ({x:g}, {y:g}) of region {region.name!r} lies outside "
                         f"the floorplan 0..{width:g} x 0..{depth:g} mm",
                     )
+        if self.localization == "projective":
+            for index, camera in enumerate(self.cameras):
+                if camera.projection is None:
+                    raise _InconsistencyError(
+                        ("cameras", index, "projection"),
+                        f"camera {camera.id!r} has no 3x4 projection, which localization "
+                        "'projective' needs: calibrate it (forgetrace calibrate writes it) or "
+                        "set localization: homography",
+                    )
+        on_rail: dict[str, list[str]] = {}
+        for crane in self.cranes:
+            on_rail.setdefault(crane.rail, []).append(crane.id)
+        for rail, order in self.rail_order.items():
+            if rail not in on_rail:
+                raise _InconsistencyError(("rail_order", rail), f"no crane runs on rail {rail!r}")
+            if sorted(order) != sorted(on_rail[rail]) or len(set(order)) != len(order):
+                raise _InconsistencyError(
+                    ("rail_order", rail),
+                    f"must list each crane of rail {rail!r} once, {sorted(on_rail[rail])}, "
+                    f"got {list(order)}",
+                )
         furnaces = {r.name for r in self.regions if r.kind == "furnace"}
         for index, door in enumerate(self.furnace_doors):
             if door.furnace not in furnaces:
@@ -221,6 +253,22 @@ class Site(_SiteModel):
     @property
     def crane_ids(self) -> tuple[str, ...]:
         return tuple(c.id for c in self.cranes)
+
+    @property
+    def floor_model_name(self) -> Literal["homography", "projective"]:
+        """The localization model in force (``localization``, or the best the cameras allow)."""
+        if self.localization is not None:
+            return self.localization
+        if all(camera.projection is not None for camera in self.cameras):
+            return "projective"
+        return "homography"
+
+    def cranes_along_x(self) -> dict[str, tuple[str, ...]]:
+        """Per rail set, its crane ids from low x to high x (``rail_order``, else file order)."""
+        rails: dict[str, tuple[str, ...]] = {}
+        for crane in self.cranes:
+            rails[crane.rail] = (*rails.get(crane.rail, ()), crane.id)
+        return {rail: tuple(self.rail_order.get(rail, members)) for rail, members in rails.items()}
 
     def public_view(self) -> dict[str, Any]:
         """The site as JSON with camera sources redacted (for everyone but admins)."""

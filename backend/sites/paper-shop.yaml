@@ -2,8 +2,9 @@
 # five furnaces (11.1 m door face, 5.8 m deep, 7.25 m high) along the far long wall, one forging
 # station, an exit bay for dispatch, two overhead cranes on one set of rails, cameras c1 and c2
 # looking along the yard and c3 across it, all at 1 FPS. theta = delta = 800 mm, the shortest
-# workpiece. The camera calibration below is nominal (computed from the intended mounting
-# positions); a calibrated site from `forgetrace calibrate` or the twin replaces it.
+# workpiece. The camera calibration below is nominal: the product's own calibration from an exact
+# survey of the twin's `paper` camera layout (sim/scenarios/paper.yaml, landmarks without pixel
+# noise); a calibrated site from `forgetrace calibrate` or the twin replaces it.
 name: Paper forging shop
 floorplan:
   width_mm: 67000
@@ -41,30 +42,42 @@ cameras:
     frame_height_px: 480
     fps: 1
     homography:
-      - [0.0, 934.4444444444, -1138266.6666666667]
-      - [2206.3040991, -1494.6666666667, -694617.31172]
-      - [0.0, -0.1311111111, 1.0]
-    vertical_displacement: [0.0, 0.01321392]
+      - [-3.054341601e-05, 80.9885506, -122527.2994]
+      - [239.4664774, -210.72577, -65229.28727]
+      - [-3.126740693e-09, -0.01848472388, 1.0]
+    vertical_displacement: [7.06801428e-05, 0.01168532535]
+    projection:
+      - [296.4145305, -457.0074094, -120.5751421, 6508582.931]
+      - [50.11141481, -7.951917628e-06, -513.7554838, 6140009.701]
+      - [0.9262954528, -4.540253766e-07, -0.3767980019, 4058.440025]
   - id: c2
     role: longitudinal
     frame_width_px: 640
     frame_height_px: 480
     fps: 1
     homography:
-      - [0.0, -9718.8888888889, 1205266.6666666667]
-      - [-2206.3040991, -1494.6666666667, 717417.31172]
-      - [0.0, -0.1311111111, 1.0]
-    vertical_displacement: [0.0, 0.01321392]
+      - [0.0005741598015, -1319.467256, 189527.2701]
+      - [-239.4668856, -210.7263004, 88029.43025]
+      - [7.229194532e-09, -0.01848476558, 1.0]
+    vertical_displacement: [-5.934610773e-05, 0.01181438883]
+    projection:
+      - [-296.4144721, 457.0063199, -120.5756764, 15948583.08]
+      - [-50.11158982, 5.833144137e-05, -513.7547944, 9497463.848]
+      - [-0.9262951726, -7.969065373e-08, -0.3767986906, 66120.16949]
   - id: c3
     role: transverse
     frame_width_px: 640
     frame_height_px: 480
     fps: 1
     homography:
-      - [103.14096367, 158.63369024, 494.89162539]
-      - [0.0, -71.042075102, 51233.780727]
-      - [0.0, 0.0047353340371, 1.0]
-    vertical_displacement: [0.0, 0.01753225]
+      - [3291.932221, 7301.406889, -1019918.499]
+      - [-7.017096319e-05, -1933.684404, 1317019.988]
+      - [-5.6623757e-08, 0.2179524715, 1.0]
+    vertical_displacement: [-0.0005477083333, 0.01434275]
+    projection:
+      - [320.0025056, 254.2412801, -194.3214414, -8464441.884]
+      - [0.0001332911237, -3.645263348, -399.9836121, 4800941.732]
+      - [3.594342088e-07, 0.7945042448, -0.6072585981, 7048.867668]
 cranes:
   - id: crane-1
     name: Crane 1
@@ -72,6 +85,10 @@ cranes:
   - id: crane-2
     name: Crane 2
     rail: bay-1
+# Cranes on one rail set cannot pass each other, so their order along x names them: crane-2
+# works the low-x end (furnace 1), crane-1 the forging end.
+rail_order:
+  bay-1: [crane-2, crane-1]
 furnace_doors:
   - id: door-1
     furnace: furnace-1
@@ -101,4 +118,6 @@ furnace_doors:
 thresholds:
   theta_mm: 800
   delta_mm: 800
-localization: homography
+# Triangulation with each camera's P: on the twin its median error is a third of the paper's
+# eq. 2-3 (bench/localization.py); `homography` selects the paper's model.
+localization: projective

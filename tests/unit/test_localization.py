@@ -210,24 +210,35 @@ def test_equation3_finds_the_height_a_dense_search_finds(
 def test_the_projective_model_needs_every_cameras_matrix() -> None:
     data = SITE.model_dump(mode="python")
     data["cameras"][2]["projection"] = None
+    data["localization"] = None
     site = Site.model_validate(data)
     with pytest.raises(LocalizationError, match="c3"):
         floor_model(site, "projective")
-    assert isinstance(floor_model(site), HomographyModel)
+    assert isinstance(floor_model(site), HomographyModel), "unset: the best the cameras allow"
 
 
-def test_the_site_file_selects_the_default_model() -> None:
-    assert SITE.localization == "homography"
-    assert isinstance(floor_model(SITE), HomographyModel)
-    projective_site = SITE.model_copy(update={"localization": "projective"})
-    assert isinstance(floor_model(projective_site), ProjectiveModel)
-    assert isinstance(floor_model(projective_site, "homography"), HomographyModel)
+def test_a_site_that_asks_for_projective_needs_every_cameras_matrix() -> None:
+    data = SITE.model_dump(mode="python")
+    data["cameras"][2]["projection"] = None
+    data["localization"] = "projective"
+    with pytest.raises(ValueError, match=r"cameras\[2\]\.projection: camera 'c3' has no 3x4"):
+        Site.model_validate(data)
+
+
+def test_the_site_file_selects_the_model_and_projective_is_the_default() -> None:
+    assert SITE.localization == "projective"
+    assert isinstance(floor_model(SITE), ProjectiveModel)
+    unset = SITE.model_copy(update={"localization": None})
+    assert isinstance(floor_model(unset), ProjectiveModel), "every camera has P"
+    paper = SITE.model_copy(update={"localization": "homography"})
+    assert isinstance(floor_model(paper), HomographyModel)
+    assert isinstance(floor_model(paper, "projective"), ProjectiveModel)
 
 
 # --- association and telemetry --------------------------------------------------------------
 
 X_ORDER = {"bay-1": ("crane-2", "crane-1")}
-"""The twin parks crane-2 at the low-x end: the rail order is crane-2, then crane-1."""
+"""The twin parks crane-2 at the low-x end: the site's ``rail_order`` says so too."""
 CRANE_2 = (20_000.0, 8_000.0, 1_800.0)
 CRANE_1 = (42_000.0, 13_000.0, 2_500.0)
 

@@ -97,7 +97,8 @@ def test_default_site_is_the_papers_shop() -> None:
     )
     assert site.thresholds.theta_mm == 800
     assert site.thresholds.delta_mm == 800
-    assert site.localization == "homography"
+    assert site.localization == "projective"
+    assert site.cranes_along_x() == {"bay-1": ("crane-2", "crane-1")}
 
 
 def test_default_site_has_c1_c2_longitudinal_and_c3_transverse_at_one_fps() -> None:
