@@ -23,7 +23,7 @@ it, and the keypoint's own part, within the tolerance, never does).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any, Literal
@@ -42,6 +42,15 @@ CRANE_KEYPOINTS = ("gripper_centre", "left_arm_tip", "right_arm_tip")
 DOOR_KEYPOINTS = ("left_edge", "right_edge")
 
 
+def occluded(visibilities: Iterable[int]) -> bool:
+    """True when some keypoints are in the frame and all of those are hidden (v = 1): the box
+    is in the frame but the camera sees nothing of the object (a crane's tongs behind the other
+    crane's bridge). Such objects are not labelled for training nor scored: an annotator would
+    not mark what no one can see, and a model taught to would learn to guess."""
+    in_frame = [v for v in visibilities if v > 0]
+    return bool(in_frame) and all(v == 1 for v in in_frame)
+
+
 @dataclass(frozen=True)
 class Keypoint:
     name: str
@@ -57,6 +66,11 @@ class Annotation:
     box_px: tuple[float, float, float, float]
     """(x0, y0, x1, y1), clipped to the frame."""
     keypoints: tuple[Keypoint, ...]
+
+    @property
+    def occluded(self) -> bool:
+        """Hidden from this camera: every keypoint in the frame is behind other geometry."""
+        return occluded(k.visibility for k in self.keypoints)
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> Annotation:

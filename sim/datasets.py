@@ -22,7 +22,8 @@ A horizontal flip keeps slot 0 (the gripper centre, or the padding) and swaps th
 slots. Frames whose status is ``dropped`` (black) or ``frozen`` (a repeated old image: a
 duplicate at best) are skipped; ``include_dropped`` keeps the dropped ones as background images
 with empty label files. Boxes are clipped to the frame; an object with nothing left in it is
-dropped.
+dropped, and so is one the camera cannot see (``Annotation.occluded``: all its keypoints in the
+frame hidden, as the far crane behind the near one's bridge).
 
 **Activity clips** (``export_activity_clips``; the classifier of issue 5, paper 3.2.2, eq. 7-11):
 for every closed stationary interval of ``truth/intervals.jsonl`` and every camera that saw the
@@ -191,6 +192,8 @@ def yolo_label_lines(annotations: Sequence[Annotation], width_px: int, height_px
     """The label file's lines for one image (see the module docstring for the layout)."""
     lines = []
     for a in annotations:
+        if a.occluded:
+            continue
         x0, y0, x1, y1 = a.box_px
         x0, x1 = min(max(x0, 0.0), width_px), min(max(x1, 0.0), width_px)
         y0, y1 = min(max(y0, 0.0), height_px), min(max(y1, 0.0), height_px)

@@ -187,7 +187,8 @@ def test_a_label_drawn_back_lands_on_its_crane(
     runs: Runs, pose: tuple[Path, YoloPoseSummary]
 ) -> None:
     """Boxes equal the annotation file's; visible keypoints fall on pixels the crane covers (a
-    clean render with and without that crane); the image is the video's frame."""
+    clean render with and without that crane); the image is the video's frame; a crane the
+    camera cannot see (all its keypoints in the frame hidden) has no label."""
     out, _ = pose
     simulation = runs.simulation_a
     scenario = simulation.scenario
@@ -203,7 +204,7 @@ def test_a_label_drawn_back_lands_on_its_crane(
             frame = camera.frames[index]
             stem = f"day-a_{camera.camera_id}_{index:06d}"
             rows = [r for r in found[stem] if r[0] == 0] if frame.status == "ok" else []
-            cranes = [a for a in frame.annotations if a.kind == "crane"]
+            cranes = [a for a in frame.annotations if a.kind == "crane" and not a.occluded]
             assert len(rows) == len(cranes)
             for row, annotation in zip(rows, cranes, strict=True):
                 cx, cy, w, h = row[1:5]

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from backend.domain.site import Site, parse_site
-from sim.annotate import Annotation, annotate, frame_record
+from sim.annotate import Annotation, annotate, frame_record, occluded
 from sim.camera import PinholeCamera
 from sim.effects import Realism
 from sim.examples import START, typical_snapshot
@@ -187,3 +187,20 @@ def test_pinhole_camera_fixture_is_the_paper_layout() -> None:
     assert isinstance(c1, PinholeCamera)
     assert [c.role for c in (c1, c2, c3)] == ["longitudinal", "longitudinal", "transverse"]
     assert tuple(c3.centre_mm) == pytest.approx((33500, 300, 12000))
+
+
+@pytest.mark.parametrize(
+    ("visibilities", "expected"),
+    [
+        ((1, 1, 1), True),  # all in the frame and all hidden: nothing of it is seen
+        ((1, 0, 1), True),  # the keypoints in the frame are all hidden
+        ((1, 2, 1), False),  # one visible keypoint is enough
+        ((2, 2, 2), False),
+        ((0, 0, 0), False),  # all outside the frame: the box edge in it is all there is to see
+        ((0, 0), False),
+    ],
+)
+def test_an_object_is_occluded_when_every_keypoint_in_the_frame_is_hidden(
+    visibilities: tuple[int, ...], expected: bool
+) -> None:
+    assert occluded(visibilities) is expected
