@@ -4,10 +4,21 @@ The decoders are specified on tensors built by hand: a 64 x 64 input (A = 64 + 1
 anchors), two classes (crane 0, door 1) and three keypoints, so 4 + 2 + 3 x 3 = 15 channels. The
 frame is 100 px wide and 80 px high: the letterbox scales it by 0.64 to 64 x 51 and pads 6 px
 above, so an input pixel (x, y) is the image pixel (x / 0.64, (y - 6) / 0.64).
+
+The keypoints are laid out as the project's YOLO-pose data (``sim.datasets``) lays them out, so
+as ``DEFAULT_CLASS_KEYPOINTS`` reads them: the crane's gripper centre, left and right arm tips are
+model keypoints 0, 1 and 2; the door's left and right edges are model keypoints 1 and 2, and its
+keypoint 0 is padding, which the hand-built outputs fill with junk a decoder must not read.
+
+The project's own ("forgetrace") model is specified the same way on a rectangular input 32 px
+high and 64 px wide at stride 8, so A = (32 / 8) x (64 / 8) = 32 cells, with the same 15
+channels. Its frame is 128 px wide and 48 px high: the letterbox scales it by 0.5 to 64 x 24 and
+pads 4 px above, so an input pixel (x, y) is the image pixel (2 x, 2 (y - 4)).
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +30,8 @@ from onnx import TensorProto, helper, numpy_helper
 
 from workers.detections import CRANE, DOOR, Detections
 from workers.pose import (
+    DEFAULT_CLASS_KEYPOINTS,
+    ForgetracePoseLayout,
     LetterboxTransform,
     OnnxPoseEstimator,
     PoseEstimatorConfig,
@@ -26,6 +39,7 @@ from workers.pose import (
     PoseModelError,
     PoseOutputError,
     UltralyticsNmsPoseLayout,
+    UltralyticsPoseLayout,
     decode_ultralytics_pose,
     decode_ultralytics_pose_nms,
     letterbox,
@@ -45,6 +59,17 @@ def image_px(x: float, y: float) -> tuple[float, float]:
     return ((x - PAD_X) / SCALE, (y - PAD_Y) / SCALE)
 
 
+WIDE_INPUT = (32, 64)  # (height, width) of the forgetrace model's input
+WIDE_ANCHORS = 32
+WIDE_FRAME_WIDTH, WIDE_FRAME_HEIGHT = 128, 48
+WIDE_TRANSFORM = LetterboxTransform(0.5, 0.0, 4.0, WIDE_FRAME_WIDTH, WIDE_FRAME_HEIGHT)
+
+
+def wide_image_px(x: float, y: float) -> tuple[float, float]:
+    """An input pixel of the 128 x 48 frame's letterbox into 32 x 64, in the frame's pixels."""
+    return (x / 0.5, (y - 4.0) / 0.5)
+
+
 # --- letterbox ---------------------------------------------------------------------------------
 
 SHAPES = {
@@ -55,26 +80,50 @@ SHAPES = {
 }
 
 
+INPUTS = {"square input": SIZE, "wide input": WIDE_INPUT, "tall input": (64, 32)}
+
+
+@pytest.mark.parametrize("size", INPUTS.values(), ids=INPUTS.keys())
 @pytest.mark.parametrize(("height", "width"), SHAPES.values(), ids=SHAPES.keys())
-def test_letterbox_keeps_the_aspect_ratio_centred_on_grey(height: int, width: int) -> None:
+def test_letterbox_keeps_the_aspect_ratio_centred_on_grey(
+    height: int, width: int, size: int | tuple[int, int]
+) -> None:
+    input_height, input_width = (size, size) if isinstance(size, int) else size
     image = np.zeros((height, width, 3), dtype=np.uint8)
-    tensor, transform = letterbox(image, SIZE)
-    assert tensor.shape == (1, 3, SIZE, SIZE)
+    tensor, transform = letterbox(image, size)
+    assert tensor.shape == (1, 3, input_height, input_width)
     assert tensor.dtype == np.float32
-    assert transform.scale == pytest.approx(min(SIZE / height, SIZE / width))
+    assert transform.scale == pytest.approx(min(input_height / height, input_width / width))
     content = tensor[0, 0] == 0.0  # the black image; the padding is grey
     rows, cols = np.flatnonzero(content.any(axis=1)), np.flatnonzero(content.any(axis=0))
     assert (cols[0], rows[0]) == (transform.pad_x, transform.pad_y)
-    right_pad, bottom_pad = SIZE - 1 - cols[-1], SIZE - 1 - rows[-1]
+    right_pad, bottom_pad = input_width - 1 - cols[-1], input_height - 1 - rows[-1]
     assert right_pad - transform.pad_x in (0, 1)  # centred, the odd pixel right / below
     assert bottom_pad - transform.pad_y in (0, 1)
     assert min(transform.pad_x, transform.pad_y) == 0
     np.testing.assert_allclose(tensor[0][:, ~content], 114 / 255, rtol=1e-6)
 
 
-def test_letterbox_of_the_test_frame_matches_the_constants_used_below() -> None:
+def test_letterbox_of_the_test_frames_matches_the_constants_used_below() -> None:
     _, transform = letterbox(np.zeros((FRAME_HEIGHT, FRAME_WIDTH, 3), np.uint8), SIZE)
     assert transform == TRANSFORM
+    wide = np.zeros((WIDE_FRAME_HEIGHT, WIDE_FRAME_WIDTH, 3), np.uint8)
+    _, transform = letterbox(wide, WIDE_INPUT)
+    assert transform == WIDE_TRANSFORM
+
+
+def test_letterbox_takes_height_then_width() -> None:
+    # 48 x 128 into 64 high x 32 wide: the width binds, scale 0.25 to 32 x 12, 26 px above
+    tensor, transform = letterbox(np.zeros((48, 128, 3), np.uint8), (64, 32))
+    assert tensor.shape == (1, 3, 64, 32)
+    assert transform == LetterboxTransform(0.25, 0.0, 26.0, 128, 48)
+
+
+def test_a_frame_of_the_input_size_goes_in_unscaled() -> None:
+    image = np.random.default_rng(1).integers(0, 256, (480, 640, 3), np.uint8)
+    tensor, transform = letterbox(image, (480, 640))
+    assert transform == LetterboxTransform(1.0, 0.0, 0.0, 640, 480)
+    np.testing.assert_array_equal(tensor[0], image.transpose(2, 0, 1).astype(np.float32) / 255)
 
 
 @pytest.mark.parametrize(("height", "width"), SHAPES.values(), ids=SHAPES.keys())
@@ -126,7 +175,8 @@ def anchor(
 
 CRANE_BEST = anchor(20, 30, 16, 20, (0.9, 0.1), [(20, 25, 0.95), (14, 38, 0.8), (26, 38, 0.2)])
 CRANE_DUPLICATE = anchor(21, 31, 16, 20, (0.6, 0.05), [(21, 26, 0.9), (15, 39, 0.9), (27, 39, 0.9)])
-DOOR_ON_CRANE = anchor(22, 32, 20, 10, (0.2, 0.85), [(12, 32, 0.9), (32, 32, 0.7), (5, 5, 0.6)])
+# the door's keypoint 0 is padding with junk in it; its edges are keypoints 1 and 2
+DOOR_ON_CRANE = anchor(22, 32, 20, 10, (0.2, 0.85), [(5, 5, 0.6), (12, 32, 0.9), (32, 32, 0.7)])
 FAINT_CRANE = anchor(50, 50, 10, 10, (0.2, 0.1), [(50, 50, 0.9)] * 3)
 
 # Boxes in input px: crane (12, 20, 28, 40); duplicate (13, 21, 29, 41), IoU 0.80 with it;
@@ -136,6 +186,7 @@ EXPECTED_CRANE_BOX = (*image_px(12, 20), *image_px(28, 40))  # (18.75, 21.875, 4
 EXPECTED_CRANE_KEYPOINTS = [(*image_px(20, 25), 0.95), (*image_px(14, 38), 0.8)]
 EXPECTED_CRANE_KEYPOINTS.append((*image_px(26, 38), 0.2))
 EXPECTED_DOOR_BOX = (*image_px(12, 27), *image_px(32, 37))
+# slots 0, 1 <- model keypoints 1, 2 (the edges); slot 2 empty; the junk keypoint 0 nowhere
 EXPECTED_DOOR_KEYPOINTS = [(*image_px(12, 32), 0.9), (*image_px(32, 32), 0.7), (0.0, 0.0, 0.0)]
 
 
@@ -178,6 +229,25 @@ def test_decoder_keeps_the_best_crane_and_the_door_on_it() -> None:
     detections = decode(SCENE)
     assert_scene(detections)
     np.testing.assert_allclose(detections.boxes_xyxy[0], [18.75, 21.875, 43.75, 53.125])
+
+
+def test_the_default_mapping_reads_the_doors_edges_from_keypoints_1_and_2() -> None:
+    assert DEFAULT_CLASS_KEYPOINTS == {CRANE: (0, 1, 2), DOOR: (1, 2)}
+    # reading the door's keypoints 0 and 1 instead puts the junk in slot 0: the scene tells
+    # the two apart, so assert_scene fails a decoder that reads the wrong slots
+    wrong = decode_ultralytics_pose(
+        SCENE,
+        TRANSFORM,
+        class_count=2,
+        conf_threshold=0.25,
+        iou_threshold=0.3,
+        max_detections=100,
+        class_keypoints={CRANE: (0, 1, 2), DOOR: (0, 1)},
+    )
+    assert wrong.class_ids.tolist() == [CRANE, DOOR]
+    junk = (image_px(5, 5)[0], 0.0, 0.6)  # (7.8125, -1.5625) clipped to the frame's top
+    np.testing.assert_allclose(wrong.keypoints[1, :2], [junk, (*image_px(12, 32), 0.9)], atol=1e-4)
+    assert not np.allclose(wrong.keypoints[1], EXPECTED_DOOR_KEYPOINTS, atol=1e-4)
 
 
 def test_decoder_nms_is_per_class() -> None:
@@ -241,7 +311,7 @@ def nms_row(
 def test_nms_export_decoder_reads_rows_best_first() -> None:
     output = np.zeros((1, 300, 15), dtype=np.float32)
     output[0, 0] = nms_row(
-        (12, 27, 32, 37), 0.85, DOOR, [(12, 32, 0.9), (32, 32, 0.7), (5, 5, 0.6)]
+        (12, 27, 32, 37), 0.85, DOOR, [(5, 5, 0.6), (12, 32, 0.9), (32, 32, 0.7)]
     )
     output[0, 1] = nms_row(
         (12, 20, 28, 40), 0.9, CRANE, [(20, 25, 0.95), (14, 38, 0.8), (26, 38, 0.2)]
@@ -314,10 +384,14 @@ def save_model(
     table: np.ndarray,
     *,
     batch: int | str = 1,
-    size: int | str = SIZE,
+    spatial: tuple[int | str, int | str] = (SIZE, SIZE),
     input_name: str = "images",
+    metadata: dict[str, str] | None = None,
 ) -> Path:
-    """A tiny graph: output0 = table + 0 * mean(images), so it depends on its input."""
+    """A tiny graph: output0 = table + 0 * mean(images), so it depends on its input.
+
+    ``spatial`` is the input's (height, width); ``metadata`` goes in the model's metadata_props.
+    """
     nodes = [
         helper.make_node("ReduceMean", [input_name], ["mean"], axes=[1, 2, 3], keepdims=1),
         helper.make_node("Reshape", ["mean", "shape"], ["mean3"]),
@@ -332,12 +406,13 @@ def save_model(
     graph = helper.make_graph(
         nodes,
         "tiny_pose",
-        [helper.make_tensor_value_info(input_name, TensorProto.FLOAT, [batch, 3, size, size])],
+        [helper.make_tensor_value_info(input_name, TensorProto.FLOAT, [batch, 3, *spatial])],
         [helper.make_tensor_value_info("output0", TensorProto.FLOAT, [batch, *table.shape[1:]])],
         initializers,
     )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     model.ir_version = 8
+    helper.set_model_props(model, metadata or {})
     onnx.checker.check_model(model)
     onnx.save(model, path)
     return path
@@ -380,7 +455,7 @@ def test_estimator_reads_the_nms_export(tmp_path: Path) -> None:
     )
     path = save_model(tmp_path / "pose-nms.onnx", table)
     estimator = OnnxPoseEstimator(config(path, layout={"layout": "ultralytics-nms"}))
-    assert isinstance(estimator.config.layout, UltralyticsNmsPoseLayout)
+    assert isinstance(estimator.layout, UltralyticsNmsPoseLayout)
     detections = estimator.detect(frame())
     np.testing.assert_allclose(detections.boxes_xyxy, [EXPECTED_CRANE_BOX], atol=1e-4)
 
@@ -419,8 +494,8 @@ def test_estimator_refuses_another_input_name(tmp_path: Path) -> None:
 
 
 def test_estimator_needs_input_size_for_a_dynamic_spatial_size(tmp_path: Path) -> None:
-    path = save_model(tmp_path / "dynamic.onnx", SCENE, size="size")
-    with pytest.raises(PoseModelError, match=r"dynamic spatial axes.*set input_size"):
+    path = save_model(tmp_path / "dynamic.onnx", SCENE, spatial=("size", "size"))
+    with pytest.raises(PoseModelError, match=r"dynamic spatial axes.*set input_size.*input_shape"):
         OnnxPoseEstimator(config(path))
     assert_scene(OnnxPoseEstimator(config(path, input_size=SIZE, **iou_03())).detect(frame()))
 
@@ -431,8 +506,209 @@ def test_estimator_refuses_an_input_size_that_contradicts_the_model(tmp_path: Pa
         OnnxPoseEstimator(config(path, input_size=96))
 
 
-def test_config_refuses_keypoints_the_model_does_not_have(tmp_path: Path) -> None:
+def test_config_refuses_keypoints_the_layout_does_not_have(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="reads keypoint 3"):
-        config(tmp_path / "pose.onnx", class_keypoints={CRANE: (0, 1, 3)})
+        config(tmp_path / "pose.onnx", class_keypoints={CRANE: (0, 1, 3)}, **iou_03())
     with pytest.raises(ValueError, match="extra"):
         config(tmp_path / "pose.onnx", thresold=0.5)
+
+
+def test_the_model_refuses_keypoints_it_does_not_have_when_its_layout_is_not_in_the_config(
+    tmp_path: Path,
+) -> None:
+    path = save_model(tmp_path / "pose.onnx", SCENE)
+    unknown_yet = config(path, class_keypoints={CRANE: (0, 1, 3)})  # k comes from the model
+    with pytest.raises(PoseModelError, match=r"pose\.onnx: class_keypoints: .*reads keypoint 3"):
+        OnnxPoseEstimator(unknown_yet)
+    with pytest.raises(ValueError, match="reads keypoint -1"):
+        config(path, class_keypoints={CRANE: (0, -1)})
+
+
+def test_the_ultralytics_layouts_refuse_a_rectangular_input(tmp_path: Path) -> None:
+    table = np.zeros((1, CHANNELS, WIDE_ANCHORS), np.float32)
+    path = save_model(tmp_path / "wide.onnx", table, spatial=WIDE_INPUT)
+    with pytest.raises(PoseModelError, match=r"'images' is 32x64, expected square.*'ultralytics'"):
+        OnnxPoseEstimator(config(path))  # no metadata: read as Ultralytics'
+    with pytest.raises(PoseModelError, match="is 32x64, expected square"):
+        OnnxPoseEstimator(config(path, layout={"layout": "ultralytics-nms"}))
+    assert OnnxPoseEstimator(config(path, layout={"layout": "forgetrace"})).input_shape == (32, 64)
+
+
+# --- the project's own model: a rectangular input, its layout in its metadata -------------------
+
+# what training.pose_train.layout_metadata() writes: the door's edges are keypoints 1 and 2
+FORGETRACE_METADATA = {
+    "forgetrace_layout": json.dumps(
+        {
+            "layout": "forgetrace",
+            "stride": 8,
+            "class_count": 2,
+            "keypoints_per_object": 3,
+            "class_keypoints": {"0": [0, 1, 2], "1": [1, 2]},
+        }
+    )
+}
+
+# At cells (row 1, column 2) = anchor 10 and (row 2, column 5) = anchor 21, in input px. The
+# door's keypoint 0 is padding with something in it, as a model's padding outputs are.
+WIDE_CRANE = anchor(20, 12, 16, 16, (0.9, 0.1), [(20, 6, 0.95), (14, 18, 0.8), (26, 18, 0.2)])
+WIDE_DOOR = anchor(44, 20, 20, 8, (0.1, 0.8), [(5, 5, 0.6), (34, 20, 0.9), (54, 20, 0.7)])
+
+
+def wide_output(anchors: int = WIDE_ANCHORS) -> np.ndarray:
+    output = np.zeros((1, CHANNELS, anchors), dtype=np.float32)
+    output[0, :, 10] = WIDE_CRANE
+    output[0, :, 21] = WIDE_DOOR
+    return output
+
+
+def wide_frame() -> np.ndarray:
+    rng = np.random.default_rng(5)
+    return rng.integers(0, 256, (WIDE_FRAME_HEIGHT, WIDE_FRAME_WIDTH, 3), np.uint8)
+
+
+def assert_wide_scene(detections: Detections) -> None:
+    assert detections.class_ids.tolist() == [CRANE, DOOR]
+    np.testing.assert_allclose(detections.scores, [0.9, 0.8], atol=1e-6)
+    np.testing.assert_allclose(
+        detections.boxes_xyxy,
+        [(*wide_image_px(12, 4), *wide_image_px(28, 20)), (68.0, 24.0, 108.0, 40.0)],
+        atol=1e-4,
+    )
+    crane = [(*wide_image_px(20, 6), 0.95), (28.0, 28.0, 0.8), (52.0, 28.0, 0.2)]
+    door = [(68.0, 32.0, 0.9), (108.0, 32.0, 0.7), (0.0, 0.0, 0.0)]  # slots 0, 1 <- keypoints 1, 2
+    np.testing.assert_allclose(detections.keypoints, [crane, door], atol=1e-4)
+
+
+def test_the_projects_model_is_read_from_its_path_alone(tmp_path: Path) -> None:
+    path = save_model(
+        tmp_path / "forgetrace.onnx",
+        wide_output(),
+        batch="batch",
+        spatial=WIDE_INPUT,
+        metadata=FORGETRACE_METADATA,
+    )
+    estimator = OnnxPoseEstimator(PoseEstimatorConfig(path=path))
+    assert estimator.layout == ForgetracePoseLayout(stride=8, class_count=2, keypoints_per_object=3)
+    assert estimator.layout.iou_threshold == 0.7  # the metadata sets none: the layout's default
+    assert estimator.class_keypoints == {CRANE: (0, 1, 2), DOOR: (1, 2)}
+    assert (estimator.input_shape, estimator.input_size) == ((32, 64), None)
+    assert_wide_scene(estimator.detect(wide_frame()))
+    for detections in estimator.detect_batch([wide_frame(), wide_frame()]):
+        assert_wide_scene(detections)
+
+
+def test_class_keypoints_in_the_config_win_over_the_metadata(tmp_path: Path) -> None:
+    path = save_model(
+        tmp_path / "forgetrace.onnx",
+        wide_output(),
+        spatial=WIDE_INPUT,
+        metadata=FORGETRACE_METADATA,
+    )
+    estimator = OnnxPoseEstimator(config(path, class_keypoints={DOOR: (0, 1)}))
+    assert isinstance(estimator.layout, ForgetracePoseLayout)
+    detections = estimator.detect(wide_frame())
+    assert detections.class_ids.tolist() == [DOOR]  # the crane is not in the mapping
+    np.testing.assert_allclose(detections.keypoints[0, :2], [(10.0, 2.0, 0.6), (68.0, 32.0, 0.9)])
+    with pytest.raises(PoseModelError, match=r"forgetrace\.onnx: .*reads keypoint 3"):
+        OnnxPoseEstimator(config(path, class_keypoints={DOOR: (1, 3)}))
+
+
+def test_a_layout_in_the_config_wins_and_the_metadata_is_not_read(tmp_path: Path) -> None:
+    path = save_model(tmp_path / "pose.onnx", SCENE, metadata={"forgetrace_layout": "{oops"})
+    assert_scene(OnnxPoseEstimator(config(path, **iou_03())).detect(frame()))
+
+
+def test_a_dynamic_rectangular_input_takes_its_shape_from_the_config(tmp_path: Path) -> None:
+    path = save_model(
+        tmp_path / "forgetrace.onnx",
+        wide_output(),
+        spatial=("height", "width"),
+        metadata=FORGETRACE_METADATA,
+    )
+    with pytest.raises(PoseModelError, match="dynamic spatial axes"):
+        OnnxPoseEstimator(config(path))
+    estimator = OnnxPoseEstimator(config(path, input_shape=WIDE_INPUT))
+    assert estimator.input_shape == WIDE_INPUT
+    assert_wide_scene(estimator.detect(wide_frame()))
+    with pytest.raises(
+        PoseModelError, match=r"40x60, expected both sides multiples of the stride 8"
+    ):
+        OnnxPoseEstimator(config(path, input_shape=(40, 60)))
+
+
+def test_input_shape_is_checked_against_a_fixed_input(tmp_path: Path) -> None:
+    path = save_model(
+        tmp_path / "forgetrace.onnx",
+        wide_output(),
+        spatial=WIDE_INPUT,
+        metadata=FORGETRACE_METADATA,
+    )
+    with pytest.raises(
+        PoseModelError, match=r"fixed at 32x64, config asks for input_shape \(64, 32\)"
+    ):
+        OnnxPoseEstimator(config(path, input_shape=(64, 32)))
+    with pytest.raises(ValueError, match="input_size or input_shape, not both"):
+        config(path, input_size=64, input_shape=(64, 64))
+
+
+def test_the_projects_model_refuses_an_anchor_count_that_is_not_its_grid(tmp_path: Path) -> None:
+    path = save_model(
+        tmp_path / "forgetrace.onnx",
+        wide_output(anchors=40),  # (32 / 8) x (64 / 8) = 32
+        spatial=WIDE_INPUT,
+        metadata=FORGETRACE_METADATA,
+    )
+    with pytest.raises(
+        PoseModelError, match=r"forgetrace\.onnx: output 'output0' has 40 anchors, expected 32 "
+    ):
+        OnnxPoseEstimator(config(path))
+
+
+def forgetrace(**fields: object) -> str:
+    return json.dumps({"layout": "forgetrace", **fields})
+
+
+MALFORMED = {
+    "not JSON": ("{layout: forgetrace", "is not JSON"),
+    "not an object": ("[8]", "is not a JSON object"),
+    "unknown layout": (json.dumps({"layout": "centernet"}), "is not a layout: .*'centernet'"),
+    "no layout": (json.dumps({"stride": 8}), "is not a layout: .*'layout'"),
+    "bad stride": (forgetrace(stride=0), r"is not a layout: forgetrace\.stride: .*greater"),
+    "unknown field": (forgetrace(strides=[8]), r"is not a layout: forgetrace\.strides: Extra"),
+    "class_keypoints a list": (
+        forgetrace(class_keypoints=[0, 1]),
+        "has class_keypoints that are not class -> keypoint indices",
+    ),
+    "class_keypoints out of range": (
+        forgetrace(class_keypoints={"1": [1, 3]}),
+        "does not fit its layout: class_keypoints: class 1 reads keypoint 3",
+    ),
+    "a class that is not ours": (
+        forgetrace(class_keypoints={"7": [0]}),
+        "does not fit its layout: class_keypoints: class 7 is not in 0..1",
+    ),
+}
+
+
+@pytest.mark.parametrize(("value", "problem"), MALFORMED.values(), ids=MALFORMED.keys())
+def test_malformed_layout_metadata_names_the_file_and_the_problem(
+    tmp_path: Path, value: str, problem: str
+) -> None:
+    path = save_model(
+        tmp_path / "broken.onnx",
+        wide_output(),
+        spatial=WIDE_INPUT,
+        metadata={"forgetrace_layout": value},
+    )
+    with pytest.raises(
+        PoseModelError, match=rf"broken\.onnx: metadata 'forgetrace_layout' {problem}"
+    ):
+        OnnxPoseEstimator(config(path))
+
+
+def test_a_model_without_layout_metadata_is_read_as_ultralytics(tmp_path: Path) -> None:
+    path = save_model(tmp_path / "pose.onnx", SCENE, metadata={"author": "someone"})
+    estimator = OnnxPoseEstimator(config(path))
+    assert estimator.layout == UltralyticsPoseLayout()
+    assert estimator.input_size == SIZE
