@@ -13,7 +13,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-SUBCOMMAND_MODULES = ("replay", "evaluate", "db", "demo", "serve", "calibrate", "sim")
+SUBCOMMAND_MODULES = ("replay", "evaluate", "db", "demo", "serve", "calibrate", "sim", "train")
 
 
 def build_parser() -> argparse.ArgumentParser:
