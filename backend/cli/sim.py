@@ -2,6 +2,7 @@
 
     forgetrace sim generate --scenario NAME|FILE --seed N [--duration D] --out DIR [--force]
     forgetrace sim preview DIR [--count N]
+    forgetrace sim localize DIR [--model FILE] [--floor-model M] [--json]
 
 ``generate`` writes a run folder (``sim.generate``): ``DIR/site.yaml`` (the calibrated site),
 ``DIR/cameras/<id>.mp4``, ``DIR/truth/`` (events, facts and everything else the truth needs)
@@ -221,7 +222,71 @@ def register_export(commands: Any) -> None:
     add_export_arguments(parser)
 
 
-COMMANDS: tuple[Callable[[Any], None], ...] = (register_generate, register_preview, register_export)
+def register_localize(commands: Any) -> None:
+    parser = commands.add_parser(
+        "localize",
+        help="run pose, tracking and floor localization over a run and score the cranes' 3-D fix",
+        description=(
+            "Decode DIR's camera videos in step, run the pose model, SORT and the multi-view "
+            "floor localization on DIR/site.yaml, and compare every crane position with the "
+            "truth (sim.perception_eval): xy and height errors where a longitudinal and a "
+            "transverse camera see the crane, identity errors, and the real-time factor."
+        ),
+    )
+    parser.add_argument("run", type=Path, metavar="DIR", help="a folder sim generate wrote")
+    parser.add_argument(
+        "--model",
+        type=Path,
+        default=Path("models/pose.onnx"),
+        metavar="FILE",
+        help="the ONNX pose model (default models/pose.onnx)",
+    )
+    parser.add_argument(
+        "--floor-model",
+        choices=("homography", "projective"),
+        help="override the site's localization model",
+    )
+    parser.add_argument(
+        "--threads", type=_workers, default=1, metavar="N", help="ONNX Runtime threads (default 1)"
+    )
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+    parser.set_defaults(handler=run_localize)
+
+
+def run_localize(args: argparse.Namespace) -> int:
+    import json
+
+    from backend.domain.site import SiteError
+    from backend.sites import load_site
+    from sim.perception_eval import PerceptionEvalError, evaluate_perception
+    from workers.pose import OnnxPoseEstimator, PoseEstimatorConfig, PoseModelError
+
+    try:
+        site = load_site(args.run / "site.yaml")
+    except SiteError as exc:
+        return fail(str(exc))
+    if args.floor_model is not None:
+        site = site.model_copy(update={"localization": args.floor_model})
+    try:
+        estimator = OnnxPoseEstimator(
+            PoseEstimatorConfig(path=args.model, intra_op_threads=args.threads)
+        )
+    except PoseModelError as exc:
+        return fail(str(exc))
+    try:
+        result = evaluate_perception(args.run, estimator, model_name=args.model.name, site=site)
+    except PerceptionEvalError as exc:
+        return fail(str(exc))
+    print(json.dumps(result.to_json(), indent=2) if args.json else result.table())
+    return EXIT_OK
+
+
+COMMANDS: tuple[Callable[[Any], None], ...] = (
+    register_generate,
+    register_preview,
+    register_export,
+    register_localize,
+)
 """Every ``forgetrace sim`` sub-command, in the order ``--help`` lists them."""
 
 
