@@ -16,7 +16,11 @@ realism already varies. ``encode_targets`` turns a crop's objects into the maps 
   Gaussian is at least ``REGRESSION_LEVEL`` (the centre cell always), weighted by it, so the cell
   beside the peak that wins at inference also learns a box;
 - ``box`` (4, H, W), ``keypoints`` (2k, H, W), ``keypoint_mask`` (k, H, W) (labelled: v > 0) in
-  the stride units of ``training.pose_model``'s module docstring.
+  the stride units of ``training.pose_model``'s module docstring;
+- ``symmetric`` (H, W): the cells that regress a crane. Its tongs are symmetric and which arm is
+  "left" (smaller y) appears on the left of one camera's image, on the right of the camera
+  facing it and one behind the other in a transverse view, so the loss takes the arm tips as an
+  unordered pair there (``training.pose_train.pose_loss``).
 """
 
 from __future__ import annotations
@@ -149,7 +153,7 @@ class Crop:
 class Augmenter:
     crop_size: int = 320
     scale_range: tuple[float, float] = (0.8, 1.25)
-    aimed_share: float = 0.75
+    aimed_share: float = 0.6
     """Share of crops aimed at an object; the rest are placed uniformly."""
     crane_weight: float = 4.0
 
@@ -194,7 +198,12 @@ class Augmenter:
     ) -> tuple[int, int]:
         size = self.crop_size
         if len(classes) and rng.random() < self.aimed_share:
-            weights = [self.crane_weight if c == CRANE else 1.0 for c in classes]
+            # Cranes near a camera (wide boxes) are few among the far ones: aim at them more.
+            widths = boxes[:, 2] - boxes[:, 0]
+            weights = [
+                self.crane_weight * (1.0 + min(float(w), 120.0) / 40.0) if c == CRANE else 1.0
+                for c, w in zip(classes, widths, strict=True)
+            ]
             k = rng.choices(range(len(classes)), weights=weights)[0]
             cx = (boxes[k, 0] + boxes[k, 2]) / 2
             cy = (boxes[k, 1] + boxes[k, 3]) / 2
@@ -217,10 +226,10 @@ def _photometric(image: NDArray[np.uint8], rng: random.Random) -> NDArray[np.uin
     result = np.asarray(cv2.LUT(image, np.stack(tables, axis=1)[:, None, :]), dtype=np.uint8)
     sigma = rng.uniform(0.0, 6.0)
     if sigma > 0.5:
-        noise = np.empty(result.shape, dtype=np.int16)
-        cv2.setRNGSeed(rng.getrandbits(31))
-        cv2.randn(noise, np.zeros(1), np.full(1, sigma))
-        result = np.clip(result.astype(np.int16) + noise, 0, 255).astype(np.uint8)
+        noise = np.random.default_rng(rng.getrandbits(32)).standard_normal(
+            result.shape, dtype=np.float32
+        )
+        result = np.clip(result + sigma * noise, 0, 255).astype(np.uint8)
     if rng.random() < 0.2:
         blurred = cv2.GaussianBlur(result, (3, 3), rng.uniform(0.3, 1.0))
         result = np.asarray(blurred, dtype=np.uint8)
@@ -234,6 +243,8 @@ class Targets:
     box: NDArray[np.float32]
     keypoints: NDArray[np.float32]
     keypoint_mask: NDArray[np.float32]
+    symmetric: NDArray[np.float32]
+    """(H, W) 1 where the cell regresses a crane, whose arm tips are an unordered pair."""
 
 
 def encode_targets(crop: Crop, stride: int = STRIDE) -> Targets:
@@ -244,6 +255,7 @@ def encode_targets(crop: Crop, stride: int = STRIDE) -> Targets:
     box = np.zeros((4, height, width), dtype=np.float32)
     keypoints = np.zeros((2 * KEYPOINTS, height, width), dtype=np.float32)
     mask = np.zeros((KEYPOINTS, height, width), dtype=np.float32)
+    symmetric = np.zeros((height, width), dtype=np.float32)
     cx_grid = np.arange(width, dtype=np.float32) + 0.5
     cy_grid = np.arange(height, dtype=np.float32) + 0.5
     for cls, (x0, y0, x1, y1), kp in zip(crop.classes, crop.boxes, crop.keypoints, strict=True):
@@ -262,6 +274,7 @@ def encode_targets(crop: Crop, stride: int = STRIDE) -> Targets:
         cells[i, j] = weight[i, j] < 1.0  # the centre cell, unless another object's centre
         rows, cols = np.nonzero(cells)
         weight[rows, cols] = g[rows, cols]
+        symmetric[rows, cols] = float(cls == CRANE)
         ccx, ccy = cols + 0.5, rows + 0.5
         box[0, rows, cols] = cx - ccx
         box[1, rows, cols] = cy - ccy
@@ -272,4 +285,4 @@ def encode_targets(crop: Crop, stride: int = STRIDE) -> Targets:
             mask[m, rows, cols] = labelled
             keypoints[2 * m, rows, cols] = (kp[m, 0] / stride - ccx) * labelled
             keypoints[2 * m + 1, rows, cols] = (kp[m, 1] / stride - ccy) * labelled
-    return Targets(heat, weight, box, keypoints, mask)
+    return Targets(heat, weight, box, keypoints, mask, symmetric)

@@ -31,6 +31,13 @@ object and that takes no labelled ground truth by OKS is *ignored* in the keypoi
 neither a true nor a false positive (COCO treats detections of its ignored objects this way).
 Duplicates on such an object are still false positives of the box metric.
 
+A crane's two arm tips are scored as an unordered pair (``SYMMETRIC_SLOTS``): its tongs are
+symmetric, and which arm is "left" (towards smaller y) shows on the left of one longitudinal
+camera's image, on the right of the camera facing it, and in front of or behind the other in a
+transverse view, which no single image can tell. Each prediction is compared with the ground
+truth in the better of the two orders (OKS and pixel errors alike). The localization uses the
+midpoint of the tips, which the order does not change.
+
 AP is COCO's 101-point interpolated AP: precision is made monotone (each point takes the best
 precision at any higher recall, the "envelope") and averaged at recall 0, 0.01, ..., 1, a recall
 never reached contributing 0 (``average_precision``). Ultralytics integrates the same envelope
@@ -83,6 +90,8 @@ CLASS_KEYPOINT_NAMES: Final[Mapping[int, tuple[str, ...]]] = {
 DEFAULT_SIGMAS: Final[Mapping[int, float]] = {
     class_id: 1.0 / len(names) for class_id, names in CLASS_KEYPOINT_NAMES.items()
 }
+SYMMETRIC_SLOTS: Final[Mapping[int, tuple[int, int]]] = {CRANE: (1, 2)}
+"""Slot pairs that are one unordered pair: the crane's arm tips (module docstring)."""
 RECALL_POINTS: Final = np.linspace(0.0, 1.0, 101)
 """COCO's recall thresholds (``recThrs``)."""
 
@@ -367,6 +376,7 @@ class PoseMetrics:
         iou_threshold: float = IOU_THRESHOLD,
         oks_threshold: float = OKS_THRESHOLD,
         sigmas: Mapping[int, float] = DEFAULT_SIGMAS,
+        symmetric: Mapping[int, tuple[int, int]] = SYMMETRIC_SLOTS,
     ) -> None:
         missing = sorted(set(CLASS_KEYPOINT_NAMES) - set(sigmas))
         if missing:
@@ -374,6 +384,7 @@ class PoseMetrics:
         self.iou_threshold = iou_threshold
         self.oks_threshold = oks_threshold
         self.sigmas = dict(sigmas)
+        self.symmetric = dict(symmetric)
         self.frames = 0
         self._tallies = {class_id: _ClassTally() for class_id in CLASS_KEYPOINT_NAMES}
 
@@ -405,11 +416,20 @@ class PoseMetrics:
         box_match = greedy_match(scores, iou, self.iou_threshold)
 
         kept = np.flatnonzero(has_keypoints)
-        oks = object_keypoint_similarity(
-            predicted.keypoints,
-            truth.keypoints[kept],
-            truth.boxes_xyxy[kept],
-            self.sigmas[class_id],
+        orders = [predicted.keypoints]
+        pair = self.symmetric.get(class_id)
+        if pair is not None:
+            swapped = predicted.keypoints.copy()
+            swapped[:, [pair[0], pair[1]]] = predicted.keypoints[:, [pair[1], pair[0]]]
+            orders.append(swapped)
+        oks = np.max(
+            [
+                object_keypoint_similarity(
+                    keypoints, truth.keypoints[kept], truth.boxes_xyxy[kept], self.sigmas[class_id]
+                )
+                for keypoints in orders
+            ],
+            axis=0,
         )
         keypoint_hit = greedy_match(scores, oks, self.oks_threshold) >= 0
         ignored = np.zeros(count, dtype=bool)
@@ -422,8 +442,17 @@ class PoseMetrics:
         rows = np.flatnonzero(box_match >= 0)
         if len(rows):
             matched = truth.keypoints[box_match[rows]]
-            distance = np.linalg.norm(predicted.keypoints[rows, :, :2] - matched[:, :, :2], axis=2)
-            errors[rows] = np.where(matched[:, :, 2] > 0, distance, np.nan)
+            labelled = matched[:, :, 2] > 0
+            nearest: FloatArray | None = None
+            for keypoints in orders:
+                distance = np.linalg.norm(keypoints[rows, :, :2] - matched[:, :, :2], axis=2)
+                distance = np.where(labelled, distance, np.nan)
+                if nearest is None:
+                    nearest = distance
+                    continue
+                closer = np.nansum(distance, axis=1) < np.nansum(nearest, axis=1)
+                nearest[closer] = distance[closer]
+            errors[rows] = nearest
 
         tally.scores.append(np.asarray(scores, dtype=np.float64))
         tally.box_hit.append(box_match >= 0)

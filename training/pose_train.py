@@ -11,9 +11,10 @@ not the hour.
 The loss (``pose_loss``) is CenterNet's: the penalty-reduced focal loss on the centre heat maps
 (alpha 2, beta 4) over the number of object centres, L1 on the box and keypoint regressions at
 the regression cells weighted by their Gaussian, and binary cross-entropy of the keypoint
-visibility there; plus 1 - IoU of the boxes at those cells (weight 2), because a far crane's
-box is 6 px wide and one pixel of L1 error is a small loss there but halves the IoU that
-mAP@0.5 is scored on.
+visibility there (a crane's two arm tips scored as an unordered pair, the better of the two
+orders: see ``training.pose_data.Targets.symmetric``); plus 1 - IoU of the boxes at those
+cells (weight 2), because a far crane's box is 6 px wide and one pixel of L1 error is a small
+loss there but halves the IoU that mAP@0.5 is scored on.
 
 ``export_onnx`` writes ``ExportedPoseNet`` (decoding inside the graph) with a dynamic batch
 axis, and records the layout ``workers.pose`` needs in the file's metadata (``forgetrace_layout``,
@@ -51,12 +52,14 @@ from training.pose_model import (
 )
 
 CLASS_KEYPOINTS = {0: [0, 1, 2], 1: [1, 2]}
+TIP_SWAP = (0, 2, 1)
+"""The crane's keypoint slots with its two arm tips exchanged."""
 """Model keypoint slots per class (the dataset's: the door's edges are slots 1 and 2)."""
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    steps: int = 3000
+    steps: int = 5000
     batch: int = 16
     crop: int = 288
     learning_rate: float = 2e-3
@@ -94,6 +97,7 @@ def collate(images: Sequence[np.ndarray], targets: Sequence[Targets]) -> Batch:
         "box": stack("box"),
         "keypoints": stack("keypoints"),
         "keypoint_mask": stack("keypoint_mask"),
+        "symmetric": stack("symmetric"),
     }
 
 
@@ -117,15 +121,24 @@ def pose_loss(maps: RawMaps, batch: Batch) -> dict[str, Tensor]:
     cells = weight.sum().clamp(min=1.0)
     box = ((maps.box - batch["box"]).abs() * weight).sum() / (4 * cells)
     overlap = ((1.0 - box_iou(maps.box, batch["box"])) * batch["weight"]).sum() / cells
-    mask = batch["keypoint_mask"] * weight
-    mask_xy = mask.repeat_interleave(2, dim=1)
-    keypoints = ((maps.keypoints - batch["keypoints"]).abs() * mask_xy).sum() / (
-        mask_xy.sum().clamp(min=1.0)
-    )
+    labelled = batch["keypoint_mask"]
+    # A crane's arm tips are an unordered pair (pose_data.Targets.symmetric): score each crane
+    # cell against the better of the two orders.
+    swapped_labelled = labelled[:, list(TIP_SWAP)]
+    swapped_keypoints = batch["keypoints"][:, [c for m in TIP_SWAP for c in (2 * m, 2 * m + 1)]]
+
+    def keypoint_error(target: Tensor, mask: Tensor) -> Tensor:
+        return ((maps.keypoints - target).abs() * mask.repeat_interleave(2, dim=1)).sum(dim=1)
+
+    direct = keypoint_error(batch["keypoints"], labelled)
+    swapped = keypoint_error(swapped_keypoints, swapped_labelled)
+    swap = (batch["symmetric"] > 0) & (swapped < direct)
+    error = torch.where(swap, swapped, direct)
+    chosen = torch.where(swap[:, None], swapped_labelled, labelled)
+    labelled_weight = (chosen * weight).repeat_interleave(2, dim=1).sum().clamp(min=1.0)
+    keypoints = (error * batch["weight"]).sum() / labelled_weight
     visibility = (
-        functional.binary_cross_entropy_with_logits(
-            maps.visibility, batch["keypoint_mask"], reduction="none"
-        )
+        functional.binary_cross_entropy_with_logits(maps.visibility, chosen, reduction="none")
         * weight
     ).sum() / (KEYPOINTS * cells)
     total = focal + box + 2.0 * overlap + keypoints + 0.5 * visibility

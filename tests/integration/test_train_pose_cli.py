@@ -159,9 +159,11 @@ def test_the_onnx_file_computes_what_the_checkpoint_s_average_computes(trained: 
         from_onnx[:, boxes_and_keypoints], from_torch[:, boxes_and_keypoints], rtol=1e-4, atol=1e-3
     )
     # the 3 x 3 peak test may break the near-ties of an untrained net's flat ~0.01 scores
-    # either way, in a few cells
-    differ = np.abs(from_onnx[:, scores] - from_torch[:, scores]) > 1e-4
-    assert differ.mean() < 1e-3
+    # either way: where both kept a cell they agree, and they keep nearly the same cells
+    onnx_scores, torch_scores = from_onnx[:, scores], from_torch[:, scores]
+    both = (onnx_scores > 0) & (torch_scores > 0)
+    np.testing.assert_allclose(onnx_scores[both], torch_scores[both], rtol=1e-4, atol=1e-5)
+    assert ((onnx_scores > 0) != (torch_scores > 0)).mean() < 0.01
 
 
 def test_the_training_record_names_the_command_that_was_run(trained: Trained) -> None:

@@ -284,6 +284,19 @@ def test_a_prediction_far_from_everything_is_still_a_keypoint_false_positive() -
     assert metrics.class_metrics(CRANE).keypoint_ap50 == pytest.approx(0.5)
 
 
+def test_a_cranes_arm_tips_are_an_unordered_pair_but_a_doors_edges_are_not() -> None:
+    gripper, left, right = CRANE_POINTS
+    metrics = PoseMetrics()
+    metrics.add(predictions(crane_at(0.9, points=[gripper, right, left])), truth(crane_truth()))
+    crane = metrics.class_metrics(CRANE)
+    assert crane.keypoint_ap50 == pytest.approx(1.0)
+    assert [e.median_px for e in crane.keypoint_errors] == [0.0, 0.0, 0.0]
+    swapped_door = (DOOR, DOOR_BOX, 0.9, [DOOR_POINTS[1], DOOR_POINTS[0]])
+    metrics.add(predictions(swapped_door), truth(door_truth()))
+    door_errors = metrics.class_metrics(DOOR).keypoint_errors
+    assert [e.median_px for e in door_errors[:2]] == [100.0, 100.0], "edges keep their sides"
+
+
 def test_median_keypoint_error_per_slot_over_box_matched_cranes() -> None:
     metrics = PoseMetrics()
     for d in (1.0, 2.0, 9.0):  # every keypoint d px to the right; the box moves with them

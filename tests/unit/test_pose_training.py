@@ -32,6 +32,7 @@ from training.pose_data import (
     LabelledImage,
     PoseDataError,
     Targets,
+    _photometric,
     encode_targets,
     parse_label_file,
     read_split,
@@ -456,6 +457,23 @@ def test_a_wrong_keypoint_raises_the_keypoint_term_and_only_it() -> None:
         assert parts[name].item() == pytest.approx(base[name].item(), abs=1e-9), name
 
 
+def swap_tips(keypoints: Tensor, i: int, j: int) -> Tensor:
+    """The keypoint maps with the cell's slots 1 and 2 (x, y each) exchanged."""
+    swapped = keypoints.clone()
+    swapped[0, 2:4, i, j], swapped[0, 4:6, i, j] = keypoints[0, 4:6, i, j], keypoints[0, 2:4, i, j]
+    return swapped
+
+
+def test_a_crane_with_its_arm_tips_exchanged_costs_nothing_a_door_with_its_edges_does() -> None:
+    maps, batch, _ = loss_batch()
+    i, j = centre_cell(BOXES[0])
+    crane = RawMaps(maps.scores, maps.box, swap_tips(maps.keypoints, i, j), maps.visibility)
+    assert pose_loss(crane, batch)["keypoints"].item() < 1e-6
+    i, j = centre_cell(BOXES[1])
+    door = RawMaps(maps.scores, maps.box, swap_tips(maps.keypoints, i, j), maps.visibility)
+    assert pose_loss(door, batch)["keypoints"].item() > 1e-3
+
+
 def test_an_unlabelled_keypoint_costs_nothing() -> None:
     maps, batch, _ = loss_batch()
     i, j = centre_cell(BOXES[1])
@@ -562,3 +580,14 @@ def test_labels_are_scaled_by_the_image_s_own_size(tmp_path: Path, suffix: str) 
     label_file(tmp_path, CRANE_LINE).rename(tmp_path / "labels" / "train" / "a.txt")
     (item,) = read_split(tmp_path, "train")
     np.testing.assert_allclose(item.boxes, [[0.375 * 452, 75, 0.625 * 452, 225]])
+
+
+def test_photometric_jitter_changes_levels_never_where_things_are() -> None:
+    """Noise is drawn afresh: no frame carries over memory of an earlier one."""
+    rgb = np.zeros((64, 64, 3), dtype=np.uint8)
+    rgb[:, 32:] = 255
+    for seed in range(100):
+        out = _photometric(rgb.copy(), random.Random(seed))
+        assert out.shape == rgb.shape
+        assert out.dtype == np.uint8
+        assert out[:, 32:].mean() > out[:, :32].mean() + 100, f"seed {seed}"
