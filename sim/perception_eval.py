@@ -35,7 +35,7 @@ from backend.domain.timestamps import parse_time
 from backend.sites import load_site
 from sim.annotate import Annotation
 from sim.recording import CameraRecording, RecordingError, read_run
-from workers.perception import FrontEnd
+from workers.perception import MIN_TRACKED_SCORE, FrontEnd
 from workers.pose import PoseEstimator
 from workers.tracking import Track, iou_matrix
 
@@ -200,6 +200,7 @@ def evaluate_perception(
     model_name: str = "model",
     site: Site | None = None,
     max_steps: int | None = None,
+    min_score: float = MIN_TRACKED_SCORE,
     progress: Callable[[int, int], None] | None = None,
 ) -> PerceptionEvaluation:
     """Run the front end over ``run_dir`` and score it (module docstring)."""
@@ -214,7 +215,7 @@ def evaluate_perception(
     missing = sorted({c.camera_id for c in recording.cameras} - set(roles))
     if missing:
         raise PerceptionEvalError(f"{run_dir}: camera(s) {missing} are not in its site.yaml")
-    front = FrontEnd(site, estimator)
+    front = FrontEnd(site, estimator, min_score=min_score)
     result = PerceptionEvaluation(recording.name, model_name, site.floor_model_name)
     counts = {len(c.frames) for c in recording.cameras}
     steps = min(counts)

@@ -53,12 +53,20 @@ class PerceptionStep:
     positions: list[CranePosition]
 
 
+MIN_TRACKED_SCORE = 0.5
+"""Detections scored below this do not reach the trackers. On held-out twin days the shipped
+model's crane detections above 0.5 are nearly all real, while between 0.25 and 0.5 most are
+guesses at structure (the bridge edge of a crane that fills a view); a guess that persists
+becomes a confirmed track and misleads the association."""
+
+
 @dataclass
 class FrontEnd:
     site: Site
     estimator: PoseEstimator
     model: FloorModel | None = None
     """The floor model; None: the site's (``Site.floor_model_name``)."""
+    min_score: float = MIN_TRACKED_SCORE
     seconds: StageSeconds = field(default_factory=StageSeconds)
 
     def __post_init__(self) -> None:
@@ -73,7 +81,9 @@ class FrontEnd:
         ids = list(frames)
         began = time.perf_counter()
         found = self.estimator.detect_batch([frames[c] for c in ids]) if ids else []
-        detections = dict(zip(ids, found, strict=True))
+        detections = {
+            c: d.select(d.scores >= self.min_score) for c, d in zip(ids, found, strict=True)
+        }
         tracked = time.perf_counter()
         tracks = {c: self.trackers[c].update(detections[c]) for c in ids}
         located = time.perf_counter()
