@@ -94,7 +94,7 @@ def main() -> None:
     print(f"front end over {args.steps} instants of 3 cameras at 1 FPS (target >= 10x):")
     for threads in (1, 2):
         results = []
-        for _ in range(max(1, args.repeats // 2)):
+        for _ in range(max(1, min(3, args.repeats))):
             estimator = OnnxPoseEstimator(
                 PoseEstimatorConfig(path=args.model, intra_op_threads=threads)
             )
