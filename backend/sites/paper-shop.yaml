@@ -118,6 +118,6 @@ furnace_doors:
 thresholds:
   theta_mm: 800
   delta_mm: 800
-# Triangulation with each camera's P: on the twin its median error is a third of the paper's
-# eq. 2-3 (bench/localization.py); `homography` selects the paper's model.
-localization: projective
+# Floor localization: left unset, triangulation with each camera's P when every camera has one
+# (on the twin its median error is a third of the paper's eq. 2-3, bench/localization.py), else
+# the paper's model. `localization: projective` or `localization: homography` fixes the choice.

@@ -168,6 +168,36 @@ def test_a_second_calibration_replaces_the_projection_and_a_poorer_survey_remove
     assert second.read_text().count("projection:") == 2
 
 
+def test_a_survey_too_poor_for_p_is_refused_where_the_site_asks_for_projective(
+    tmp_path: Path, site_file: Path, survey: Survey, capsys: pytest.CaptureFixture[str]
+) -> None:
+    first = tmp_path / "first.yaml"
+    assert (
+        calibrate("--site", site_file, "--survey", write_survey(tmp_path, survey), "--out", first)
+        == 0
+    )
+    first.write_text(first.read_text() + "localization: projective\n")
+    c3 = survey.cameras["c3"]
+    poor = Survey(
+        cameras={
+            "c3": c3.model_copy(
+                update={
+                    "floor_points": (
+                        *[p for p in c3.floor_points if p.name.startswith("door")][:2],
+                        *[p for p in c3.floor_points if p.name.startswith("mark")][:2],
+                    ),
+                    "height_points": c3.height_points[:1],
+                }
+            )
+        }
+    )
+    second = tmp_path / "second.yaml"
+    poor_file = write_survey(tmp_path, poor, "poor.yaml")
+    assert calibrate("--site", first, "--survey", poor_file, "--out", second) == 2
+    assert "camera 'c3' has no 3x4 projection" in capsys.readouterr().err
+    assert not second.exists(), "nothing is written"
+
+
 def test_a_flow_style_site_is_edited_in_its_own_style(tmp_path: Path, survey: Survey) -> None:
     site = default_site()
     cameras = "\n".join(

@@ -226,7 +226,7 @@ def test_a_site_that_asks_for_projective_needs_every_cameras_matrix() -> None:
 
 
 def test_the_site_file_selects_the_model_and_projective_is_the_default() -> None:
-    assert SITE.localization == "projective"
+    assert SITE.floor_model_name == "projective"
     assert isinstance(floor_model(SITE), ProjectiveModel)
     unset = SITE.model_copy(update={"localization": None})
     assert isinstance(floor_model(unset), ProjectiveModel), "every camera has P"
