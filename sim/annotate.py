@@ -51,6 +51,18 @@ def occluded(visibilities: Iterable[int]) -> bool:
     return bool(in_frame) and all(v == 1 for v in in_frame)
 
 
+def clipped_box(
+    box_px: tuple[float, float, float, float], width_px: float, height_px: float
+) -> tuple[float, float, float, float] | None:
+    """(x0, y0, x1, y1) clipped to a width x height frame; None if nothing of it is left."""
+    x0, y0, x1, y1 = box_px
+    x0, x1 = min(max(x0, 0.0), width_px), min(max(x1, 0.0), width_px)
+    y0, y1 = min(max(y0, 0.0), height_px), min(max(y1, 0.0), height_px)
+    if x1 - x0 <= 0 or y1 - y0 <= 0:
+        return None
+    return (x0, y0, x1, y1)
+
+
 @dataclass(frozen=True)
 class Keypoint:
     name: str

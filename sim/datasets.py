@@ -67,7 +67,7 @@ import yaml
 from numpy.typing import NDArray
 
 from backend.domain.timestamps import format_time
-from sim.annotate import CRANE_KEYPOINTS, Annotation
+from sim.annotate import CRANE_KEYPOINTS, Annotation, clipped_box
 from sim.recording import (
     LABELS,
     CameraRecording,
@@ -194,11 +194,10 @@ def yolo_label_lines(annotations: Sequence[Annotation], width_px: int, height_px
     for a in annotations:
         if a.occluded:
             continue
-        x0, y0, x1, y1 = a.box_px
-        x0, x1 = min(max(x0, 0.0), width_px), min(max(x1, 0.0), width_px)
-        y0, y1 = min(max(y0, 0.0), height_px), min(max(y1, 0.0), height_px)
-        if x1 - x0 <= 0 or y1 - y0 <= 0:
+        box = clipped_box(a.box_px, width_px, height_px)
+        if box is None:
             continue
+        x0, y0, x1, y1 = box
         by_name = {k.name: k for k in a.keypoints}
         values = [
             (x0 + x1) / 2 / width_px,

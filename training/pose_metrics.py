@@ -57,12 +57,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Final, Protocol
+from typing import Any, Final
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sim.annotate import occluded
+from sim.annotate import clipped_box, occluded
 from workers.detections import (
     CLASS_NAMES,
     CRANE,
@@ -70,6 +70,7 @@ from workers.detections import (
     DOOR,
     DOOR_KEYPOINTS,
     KEYPOINT_COUNT,
+    AnnotatedObject,
     Detections,
 )
 
@@ -184,28 +185,8 @@ def average_precision(
 # --- ground truth --------------------------------------------------------------------------------
 
 
-class TruthKeypoint(Protocol):
-    """A keypoint of the twin's 2-D ground truth (``sim.annotate.Keypoint``)."""
-
-    @property
-    def name(self) -> str: ...
-    @property
-    def x_px(self) -> float: ...
-    @property
-    def y_px(self) -> float: ...
-    @property
-    def visibility(self) -> int: ...
-
-
-class TruthObject(Protocol):
-    """An object of the twin's 2-D ground truth (``sim.annotate.Annotation``)."""
-
-    @property
-    def kind(self) -> str: ...
-    @property
-    def box_px(self) -> tuple[float, float, float, float]: ...
-    @property
-    def keypoints(self) -> Sequence[TruthKeypoint]: ...
+TruthObject = AnnotatedObject
+"""An object of the twin's 2-D ground truth (``sim.annotate.Annotation``), typed structurally."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -265,11 +246,10 @@ class FrameTruth:
             class_id = CLASS_NAMES.index(a.kind)
             if occluded(k.visibility for k in a.keypoints):
                 continue
-            x0, y0, x1, y1 = a.box_px
-            x0, x1 = min(max(x0, 0.0), width_px), min(max(x1, 0.0), width_px)
-            y0, y1 = min(max(y0, 0.0), height_px), min(max(y1, 0.0), height_px)
-            if x1 - x0 <= 0 or y1 - y0 <= 0:
+            box = clipped_box(a.box_px, width_px, height_px)
+            if box is None:
                 continue
+            x0, y0, x1, y1 = box
             by_name = {k.name: k for k in a.keypoints}
             slots = np.zeros((keypoint_count, 3))
             for slot, name in enumerate(CLASS_KEYPOINT_NAMES[class_id]):

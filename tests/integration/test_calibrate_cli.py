@@ -131,6 +131,18 @@ def test_only_the_calibration_changes_and_the_secret_source_is_kept_and_never_pr
     assert "worst floor points" in printed.out
 
 
+def too_poor_for_p(survey: Survey) -> Survey:
+    """c3 surveyed at two door corners and two floor marks (four points, not on one line) and
+    one point of known height: enough for its homography, not for its 3x4 P."""
+    c3 = survey.cameras["c3"]
+    floor = (
+        *[p for p in c3.floor_points if p.name.startswith("door")][:2],
+        *[p for p in c3.floor_points if p.name.startswith("mark")][:2],
+    )
+    update = {"floor_points": floor, "height_points": c3.height_points[:1]}
+    return Survey(cameras={"c3": c3.model_copy(update=update)})
+
+
 def test_a_second_calibration_replaces_the_projection_and_a_poorer_survey_removes_it(
     tmp_path: Path, site_file: Path, survey: Survey
 ) -> None:
@@ -139,21 +151,7 @@ def test_a_second_calibration_replaces_the_projection_and_a_poorer_survey_remove
         calibrate("--site", site_file, "--survey", write_survey(tmp_path, survey), "--out", first)
         == 0
     )
-    c3 = survey.cameras["c3"]
-    poor = Survey(
-        cameras={
-            "c3": c3.model_copy(
-                update={
-                    # Two door corners and two floor marks: four points, not on one line.
-                    "floor_points": (
-                        *[p for p in c3.floor_points if p.name.startswith("door")][:2],
-                        *[p for p in c3.floor_points if p.name.startswith("mark")][:2],
-                    ),
-                    "height_points": c3.height_points[:1],
-                }
-            )
-        }
-    )
+    poor = too_poor_for_p(survey)
     second = tmp_path / "second.yaml"
     assert (
         calibrate(
@@ -177,20 +175,7 @@ def test_a_survey_too_poor_for_p_is_refused_where_the_site_asks_for_projective(
         == 0
     )
     first.write_text(first.read_text() + "localization: projective\n")
-    c3 = survey.cameras["c3"]
-    poor = Survey(
-        cameras={
-            "c3": c3.model_copy(
-                update={
-                    "floor_points": (
-                        *[p for p in c3.floor_points if p.name.startswith("door")][:2],
-                        *[p for p in c3.floor_points if p.name.startswith("mark")][:2],
-                    ),
-                    "height_points": c3.height_points[:1],
-                }
-            )
-        }
-    )
+    poor = too_poor_for_p(survey)
     second = tmp_path / "second.yaml"
     poor_file = write_survey(tmp_path, poor, "poor.yaml")
     assert calibrate("--site", first, "--survey", poor_file, "--out", second) == 2
