@@ -1,0 +1,95 @@
+"""Streaming activity proposals (paper eq. 4): a crane's stationary runs on the floorplan, each
+finalized by the first fix that moves further than theta."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime, timedelta
+from typing import Literal
+
+import pytest
+
+from backend.domain.events import CranePosition
+from workers.proposal import ProposalError, ProposalTracker
+
+T0 = datetime(2024, 10, 1, 6, 0, tzinfo=UTC)
+THETA = 800.0
+Quality = Literal["multi_view", "single_view", "predicted"]
+
+
+def fix(
+    second: float,
+    x: float,
+    y: float = 8000.0,
+    z: float = 1800.0,
+    crane: str = "crane-1",
+    quality: Quality = "multi_view",
+) -> CranePosition:
+    return CranePosition(
+        time=T0 + timedelta(seconds=second), crane=crane, x=x, y=y, z=z, quality=quality
+    )
+
+
+def test_a_stop_between_two_moves_is_one_proposal_finalized_by_the_first_move() -> None:
+    tracker = ProposalTracker(THETA)
+    xs = [0, 2000, 4000, 5000, 5300, 5100, 5400, 5200, 7000, 9000]  # stands from t=3 to t=7
+    closed = [p for t, x in enumerate(xs) if (p := tracker.update(fix(t, x))) is not None]
+    assert len(closed) == 1
+    (stop,) = closed
+    assert stop.crane == "crane-1"
+    assert (stop.start, stop.end) == (T0 + timedelta(seconds=3), T0 + timedelta(seconds=7))
+    assert [f.x for f in stop.fixes] == [5000, 5300, 5100, 5400, 5200]
+    assert stop.duration_s == 4.0
+    assert tracker.open_run("crane-1") is None, "a run of one fix is not an interval yet"
+
+
+def test_a_step_of_exactly_theta_stays_in_the_run() -> None:
+    tracker = ProposalTracker(THETA)
+    for t, x in enumerate([0.0, THETA, 2 * THETA]):
+        assert tracker.update(fix(t, x)) is None
+    still = tracker.open_run("crane-1")
+    assert still is not None
+    assert len(still.fixes) == 3
+
+
+def test_the_hoist_moving_does_not_break_a_stop() -> None:
+    tracker = ProposalTracker(THETA)
+    for t, z in enumerate([1800.0, 900.0, 200.0, 900.0, 1800.0]):  # lowered to grasp, raised
+        assert tracker.update(fix(t, 5000.0, z=z)) is None
+    closed = tracker.update(fix(5, 8000.0))
+    assert closed is not None
+    assert len(closed.fixes) == 5
+
+
+def test_predicted_fixes_neither_extend_nor_break_a_run_and_a_long_gap_ends_it() -> None:
+    tracker = ProposalTracker(THETA, max_gap_s=3.0)
+    tracker.update(fix(0, 5000))
+    tracker.update(fix(1, 5100))
+    for t in (2, 3, 4, 5):
+        assert tracker.update(fix(t, 5100, quality="predicted")) is None
+    closed = tracker.update(fix(6, 5150))  # 5 s after the last real fix: the run has ended
+    assert closed is not None
+    assert closed.end == T0 + timedelta(seconds=1)
+    assert [f.x for f in closed.fixes] == [5000, 5100]
+
+
+def test_cranes_are_tracked_apart_and_the_end_of_the_stream_closes_every_run() -> None:
+    tracker = ProposalTracker(THETA)
+    for t in range(3):
+        tracker.update(fix(t, 5000, crane="crane-1"))
+        tracker.update(fix(t, 20000 + 3000 * t, crane="crane-2"))  # crane-2 keeps moving
+    closed = tracker.close_all()
+    assert [(p.crane, len(p.fixes)) for p in closed] == [("crane-1", 3)]
+    assert tracker.open_run("crane-1") is None
+
+
+def test_telemetry_out_of_order_is_refused_naming_the_crane() -> None:
+    tracker = ProposalTracker(THETA)
+    tracker.update(fix(5, 5000))
+    with pytest.raises(ProposalError, match=r"crane-1: telemetry at .* does not follow"):
+        tracker.update(fix(5, 5000))
+
+
+@pytest.mark.parametrize("bad", [{"theta_mm": 0.0}, {"theta_mm": 800.0, "max_gap_s": -1.0}])
+def test_a_threshold_that_is_not_positive_is_refused(bad: dict[str, float]) -> None:
+    with pytest.raises(ValueError, match="must be positive"):
+        ProposalTracker(**bad)

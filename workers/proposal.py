@@ -1,0 +1,105 @@
+"""Activity proposals (paper eq. 4), streaming: the intervals in which a crane stands still.
+
+A proposal of crane e is a run of consecutive fixes with every step on the floorplan no longer
+than theta, ``||s_t' - s_t'+1|| <= theta`` for t' in [t_start, t_end - 1]. It is finalized at
+the first fix that moves further (t_end + 1), and only then, as the paper does; the classifier
+of issue 5 then labels it grasp, release or none. Displacement is measured in x and y, on the
+floorplan (the paper's s); the hoist moving up and down while the crane stands is the grasp
+itself, not a move.
+
+``ProposalTracker.update(position)`` takes each crane's ``CranePosition`` telemetry in time
+order and returns the proposal it closes, if any. Only fixes seen by a camera count:
+``predicted`` positions (the last fix repeated while no camera sees the crane) are evidence of
+nothing, so they neither extend nor break a run; if no real fix arrives for longer than
+``max_gap_s`` the run ends at its last real fix. A run of a single fix is no interval and is
+dropped. ``open_run(crane)`` shows the run still growing, for recognition that classifies
+before the crane moves again; ``close_all()`` ends every run (end of stream).
+
+Pure: no I/O, no clock; times come from the telemetry.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from datetime import datetime
+
+from backend.domain.events import CranePosition
+
+
+class ProposalError(ValueError):
+    """Telemetry that cannot be taken in order (names the crane and the times)."""
+
+
+@dataclass(frozen=True)
+class Proposal:
+    crane: str
+    start: datetime
+    end: datetime
+    fixes: tuple[CranePosition, ...]
+    """The stationary fixes, first to last (seen by a camera; predicted ones left out)."""
+
+    @property
+    def duration_s(self) -> float:
+        return (self.end - self.start).total_seconds()
+
+
+@dataclass
+class _Run:
+    fixes: list[CranePosition] = field(default_factory=list)
+
+    @property
+    def last(self) -> CranePosition:
+        return self.fixes[-1]
+
+
+class ProposalTracker:
+    def __init__(self, theta_mm: float, *, max_gap_s: float = 3.0) -> None:
+        if not theta_mm > 0:
+            raise ValueError(f"theta must be positive, got {theta_mm}")
+        if not max_gap_s > 0:
+            raise ValueError(f"max_gap_s must be positive, got {max_gap_s}")
+        self.theta_mm = theta_mm
+        self.max_gap_s = max_gap_s
+        self._runs: dict[str, _Run] = {}
+        self._latest: dict[str, datetime] = {}
+
+    def update(self, position: CranePosition) -> Proposal | None:
+        """Take the crane's next fix; the proposal it finalizes, if any."""
+        crane, now = position.crane, position.time
+        latest = self._latest.get(crane)
+        if latest is not None and now <= latest:
+            raise ProposalError(
+                f"{crane}: telemetry at {now.isoformat()} does not follow {latest.isoformat()}"
+            )
+        self._latest[crane] = now
+        if position.quality == "predicted":
+            return None
+        run = self._runs.get(crane)
+        if run is None:
+            self._runs[crane] = _Run([position])
+            return None
+        gap = (now - run.last.time).total_seconds()
+        step = math.hypot(position.x - run.last.x, position.y - run.last.y)
+        if gap <= self.max_gap_s and step <= self.theta_mm:
+            run.fixes.append(position)
+            return None
+        self._runs[crane] = _Run([position])
+        return _finished(crane, run)
+
+    def open_run(self, crane: str) -> Proposal | None:
+        """The crane's run still growing (two fixes or more), as a proposal so far."""
+        run = self._runs.get(crane)
+        return None if run is None else _finished(crane, run)
+
+    def close_all(self) -> list[Proposal]:
+        """End every run (the stream is over); the proposals they make, by crane."""
+        closed = [_finished(crane, run) for crane, run in sorted(self._runs.items())]
+        self._runs.clear()
+        return [p for p in closed if p is not None]
+
+
+def _finished(crane: str, run: _Run) -> Proposal | None:
+    if len(run.fixes) < 2:
+        return None
+    return Proposal(crane, run.fixes[0].time, run.last.time, tuple(run.fixes))
