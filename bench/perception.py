@@ -31,7 +31,7 @@ from sim.generate import generate
 from sim.perception_eval import evaluate_perception
 from sim.recording import read_run
 from sim.scenario import load_scenario
-from workers.pose import OnnxPoseEstimator, PoseEstimatorConfig
+from workers.perception import pipeline_estimator
 
 CACHED_RUN = Path("var/bench/perception-demo-1001")
 
@@ -58,7 +58,7 @@ def sample_frames(run: Path, count: int) -> list[np.ndarray]:
 def pose_fps(
     model: Path, frames: list[np.ndarray], threads: int, batch: int, repeats: int
 ) -> float:
-    estimator = OnnxPoseEstimator(PoseEstimatorConfig(path=model, intra_op_threads=threads))
+    estimator = pipeline_estimator(model, threads)
     rates = []
     for _ in range(repeats):
         began = time.perf_counter()
@@ -95,9 +95,7 @@ def main() -> None:
     for threads in (1, 2):
         results = []
         for _ in range(max(1, min(3, args.repeats))):
-            estimator = OnnxPoseEstimator(
-                PoseEstimatorConfig(path=args.model, intra_op_threads=threads)
-            )
+            estimator = pipeline_estimator(args.model, threads)
             results.append(evaluate_perception(run, estimator, max_steps=args.steps))
         best = sorted(results, key=lambda r: r.realtime_factor)[len(results) // 2]
         total = best.pipeline_seconds

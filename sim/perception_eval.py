@@ -35,7 +35,9 @@ from backend.domain.timestamps import parse_time
 from backend.sites import load_site
 from sim.annotate import Annotation
 from sim.recording import CameraRecording, RecordingError, read_run
-from workers.perception import MIN_TRACKED_SCORE, FrontEnd
+from workers.detections import CRANE
+from workers.localization import StepAssignment
+from workers.perception import FrontEnd, PerceptionStep
 from workers.pose import PoseEstimator
 from workers.tracking import Track, iou_matrix
 
@@ -159,7 +161,7 @@ def _sees(annotation: Annotation) -> bool:
 def _truth_of_tracks(tracks: Sequence[Track], annotations: Sequence[Annotation]) -> dict[int, str]:
     """Track id -> the crane its box covers best (IoU at least ``IDENTITY_IOU``)."""
     cranes = [a for a in annotations if a.kind == "crane"]
-    live = [t for t in tracks if t.class_id == 0 and t.matched]
+    live = [t for t in tracks if t.class_id == CRANE and t.matched]
     if not cranes or not live:
         return {}
     iou = iou_matrix(
@@ -173,26 +175,6 @@ def _truth_of_tracks(tracks: Sequence[Track], annotations: Sequence[Annotation])
     return found
 
 
-class _Reader:
-    """One camera's video, read frame by frame, in step with its timestamps file."""
-
-    def __init__(self, camera: CameraRecording) -> None:
-        self.camera = camera
-        self.capture = cv2.VideoCapture(str(camera.video))
-        if not self.capture.isOpened():
-            raise PerceptionEvalError(f"{camera.video}: OpenCV cannot open the video")
-
-    def read(self, index: int) -> np.ndarray:
-        ok, image = self.capture.read()
-        if not ok:
-            raise PerceptionEvalError(f"{self.camera.video}: the video ends at frame {index}")
-        rgb: np.ndarray = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-        return rgb
-
-    def close(self) -> None:
-        self.capture.release()
-
-
 def evaluate_perception(
     run_dir: Path,
     estimator: PoseEstimator,
@@ -200,7 +182,6 @@ def evaluate_perception(
     model_name: str = "model",
     site: Site | None = None,
     max_steps: int | None = None,
-    min_score: float = MIN_TRACKED_SCORE,
     progress: Callable[[int, int], None] | None = None,
 ) -> PerceptionEvaluation:
     """Run the front end over ``run_dir`` and score it (module docstring)."""
@@ -215,34 +196,39 @@ def evaluate_perception(
     missing = sorted({c.camera_id for c in recording.cameras} - set(roles))
     if missing:
         raise PerceptionEvalError(f"{run_dir}: camera(s) {missing} are not in its site.yaml")
-    front = FrontEnd(site, estimator, min_score=min_score)
+    front = FrontEnd(site, estimator)
     result = PerceptionEvaluation(recording.name, model_name, site.floor_model_name)
     counts = {len(c.frames) for c in recording.cameras}
     steps = min(counts)
     if max_steps is not None:
         steps = min(steps, max_steps)
-    readers = [_Reader(c) for c in recording.cameras]
+    # One decoding pass per camera, the cameras in step: frame k of each, then k + 1.
+    videos = [camera.images(range(steps)) for camera in recording.cameras]
     first: datetime | None = None
     try:
         for k in range(steps):
             began = time.perf_counter()
             frames = {}
-            for reader in readers:
-                image = reader.read(k)
-                if reader.camera.frames[k].status != "dropped":
-                    frames[reader.camera.camera_id] = image
+            for camera, video in zip(recording.cameras, videos, strict=True):
+                _, image = next(video)
+                if camera.frames[k].status != "dropped":
+                    rgb = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+                    frames[camera.camera_id] = np.asarray(rgb, dtype=np.uint8)
             result.decode_seconds += time.perf_counter() - began
             now = recording.cameras[0].frames[k].time
             first = first or now
             step = front.step(now, frames)
-            _score(result, step.positions, step.tracks, recording.cameras, k, roles, truth, front)
+            assignment = front.localizer.last_assignment
+            _score(result, step, assignment, recording.cameras, k, roles, truth)
             result.steps += 1
             result.shop_seconds = (now - first).total_seconds() + 1.0 / site.cameras[0].fps
             if progress is not None:
                 progress(k + 1, steps)
+    except RecordingError as exc:
+        raise PerceptionEvalError(str(exc)) from exc
     finally:
-        for reader in readers:
-            reader.close()
+        for video in videos:
+            video.close()
     result.pose_seconds = front.seconds.pose
     result.tracking_seconds = front.seconds.tracking
     result.localization_seconds = front.seconds.localization
@@ -251,13 +237,12 @@ def evaluate_perception(
 
 def _score(
     result: PerceptionEvaluation,
-    positions: Sequence[Any],
-    tracks: dict[str, list[Track]],
+    step: PerceptionStep,
+    assignment: StepAssignment | None,
     cameras: Sequence[CameraRecording],
     k: int,
     roles: Mapping[str, str],
     truth: dict[tuple[datetime, str], tuple[float, float, float]],
-    front: FrontEnd,
 ) -> None:
     now = cameras[0].frames[k].time
     seeing: dict[str, set[str]] = {}
@@ -270,10 +255,9 @@ def _score(
             if _sees(annotation):
                 seeing.setdefault(annotation.object_id, set()).add(roles[camera.camera_id])
         for track_id, crane in _truth_of_tracks(
-            tracks.get(camera.camera_id, []), frame.annotations
+            step.tracks.get(camera.camera_id, []), frame.annotations
         ).items():
             owners[(camera.camera_id, track_id)] = crane
-    assignment = front.localizer.last_assignment
     if assignment is not None:
         for crane, group in assignment.observations.items():
             for observation in group:
@@ -281,7 +265,7 @@ def _score(
                 owner = owners.get((observation.camera_id, observation.track_id))
                 if owner is not None and owner != crane:
                     result.identity_errors += 1
-    reported = {p.crane: p for p in positions}
+    reported = {p.crane: p for p in step.positions}
     for crane, views in seeing.items():
         if len(views) < 2:
             continue

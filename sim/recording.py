@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import functools
 import json
-from collections.abc import Collection, Iterator
+from collections.abc import Collection, Generator
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -76,7 +76,9 @@ class CameraRecording:
             raise RecordingError(f"{self.video}: OpenCV reports no frame size")
         return width, height
 
-    def images(self, wanted: Collection[int]) -> Iterator[tuple[int, NDArray[np.uint8]]]:
+    def images(
+        self, wanted: Collection[int]
+    ) -> Generator[tuple[int, NDArray[np.uint8]], None, None]:
         """(frame index, BGR image) of the ``wanted`` frames, in order, in one decoding pass."""
         if not wanted:
             return

@@ -34,12 +34,12 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from sim.datasets import FLIP_IDX
 from training.pose_model import CLASS_COUNT, KEYPOINTS, STRIDE
+from workers.detections import CRANE
 
-FLIP_IDX = (0, 2, 1)
 MIN_SIGMA = 0.6
 REGRESSION_LEVEL = 0.5
-CRANE = 0
 
 
 class PoseDataError(RuntimeError):

@@ -40,6 +40,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional
 
+from sim.datasets import FLIP_IDX
 from training.pose_data import Augmenter, LabelledImage, Targets, encode_targets, read_split
 from training.pose_model import (
     CLASS_COUNT,
@@ -50,11 +51,10 @@ from training.pose_model import (
     PoseNetConfig,
     RawMaps,
 )
+from workers.pose import DEFAULT_CLASS_KEYPOINTS
 
-CLASS_KEYPOINTS = {0: [0, 1, 2], 1: [1, 2]}
-TIP_SWAP = (0, 2, 1)
-"""The crane's keypoint slots with its two arm tips exchanged."""
-"""Model keypoint slots per class (the dataset's: the door's edges are slots 1 and 2)."""
+TIP_SWAP = FLIP_IDX
+"""The crane's keypoint slots with its two arm tips exchanged (the dataset's flip order)."""
 
 
 @dataclass(frozen=True)
@@ -318,7 +318,9 @@ def layout_metadata() -> dict[str, Any]:
         "stride": STRIDE,
         "class_count": CLASS_COUNT,
         "keypoints_per_object": KEYPOINTS,
-        "class_keypoints": {str(k): v for k, v in CLASS_KEYPOINTS.items()},
+        # The dataset's slots, which are the inference side's defaults: the door's edges are
+        # model keypoints 1 and 2.
+        "class_keypoints": {str(k): list(v) for k, v in DEFAULT_CLASS_KEYPOINTS.items()},
     }
 
 

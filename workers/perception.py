@@ -18,6 +18,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from datetime import datetime
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,7 +27,7 @@ from backend.domain.events import CranePosition
 from backend.domain.site import Site
 from workers.detections import Detections
 from workers.localization import CraneLocalizer, FloorModel
-from workers.pose import PoseEstimator
+from workers.pose import OnnxPoseEstimator, PoseEstimator, PoseEstimatorConfig
 from workers.tracking import SortTracker, Track
 
 
@@ -53,11 +54,18 @@ class PerceptionStep:
     positions: list[CranePosition]
 
 
-MIN_TRACKED_SCORE = 0.5
-"""Detections scored below this do not reach the trackers. On held-out twin days the shipped
-model's crane detections above 0.5 are nearly all real, while between 0.25 and 0.5 most are
-guesses at structure (the bridge edge of a crane that fills a view); a guess that persists
-becomes a confirmed track and misleads the association."""
+TRACKING_CONF = 0.5
+"""The pipeline decodes only detections scored at least this. On the held-out twin days of
+``models/pose.md`` the shipped model's crane precision is 0.53 (recall 0.84) at 0.25 and 0.88
+(recall 0.77) at 0.5 (``forgetrace train pose-eval ... --conf 0.5``): most detections between
+the two are guesses at structure, such as the bridge edge of a crane that fills a view, and a
+guess that persists becomes a confirmed track that misleads the association."""
+
+
+def pipeline_estimator(model: Path, threads: int = 1) -> OnnxPoseEstimator:
+    """The pose model as the pipeline runs it (``TRACKING_CONF``; ONNX Runtime ``threads``)."""
+    config = PoseEstimatorConfig(path=model, conf_threshold=TRACKING_CONF, intra_op_threads=threads)
+    return OnnxPoseEstimator(config)
 
 
 @dataclass
@@ -66,7 +74,6 @@ class FrontEnd:
     estimator: PoseEstimator
     model: FloorModel | None = None
     """The floor model; None: the site's (``Site.floor_model_name``)."""
-    min_score: float = MIN_TRACKED_SCORE
     seconds: StageSeconds = field(default_factory=StageSeconds)
 
     def __post_init__(self) -> None:
@@ -81,9 +88,7 @@ class FrontEnd:
         ids = list(frames)
         began = time.perf_counter()
         found = self.estimator.detect_batch([frames[c] for c in ids]) if ids else []
-        detections = {
-            c: d.select(d.scores >= self.min_score) for c, d in zip(ids, found, strict=True)
-        }
+        detections = dict(zip(ids, found, strict=True))
         tracked = time.perf_counter()
         tracks = {c: self.trackers[c].update(detections[c]) for c in ids}
         located = time.perf_counter()

@@ -27,7 +27,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from backend.cli.common import fail
+from backend.cli.common import fail, positive_int
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -49,21 +49,12 @@ def parse_duration(text: str) -> float:
     return seconds
 
 
-def _duration(text: str) -> float:
+def duration_argument(text: str) -> float:
+    """An argparse type: ``parse_duration``."""
     try:
         return parse_duration(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def _workers(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"at least one worker: {text!r}")
-    return value
 
 
 def register_generate(commands: Any) -> None:
@@ -85,7 +76,7 @@ def register_generate(commands: Any) -> None:
     parser.add_argument("--seed", required=True, type=int, metavar="N", help="the random seed")
     parser.add_argument(
         "--duration",
-        type=_duration,
+        type=duration_argument,
         metavar="D",
         help="shop time to generate: 2h, 90m, 45s or seconds (default: the scenario's)",
     )
@@ -97,7 +88,7 @@ def register_generate(commands: Any) -> None:
     )
     parser.add_argument(
         "--workers",
-        type=_workers,
+        type=positive_int,
         metavar="N",
         help="render processes (default: one per core)",
     )
@@ -189,7 +180,7 @@ def register_preview(commands: Any) -> None:
     )
     parser.add_argument("run", type=Path, metavar="DIR", help="a folder sim generate wrote")
     parser.add_argument(
-        "--count", type=_workers, default=12, metavar="N", help="frames per sheet (default 12)"
+        "--count", type=positive_int, default=12, metavar="N", help="frames per sheet (default 12)"
     )
     parser.set_defaults(handler=run_preview)
 
@@ -247,7 +238,11 @@ def register_localize(commands: Any) -> None:
         help="override the site's localization model",
     )
     parser.add_argument(
-        "--threads", type=_workers, default=1, metavar="N", help="ONNX Runtime threads (default 1)"
+        "--threads",
+        type=positive_int,
+        default=1,
+        metavar="N",
+        help="ONNX Runtime threads (default 1)",
     )
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     parser.set_defaults(handler=run_localize)
@@ -259,7 +254,8 @@ def run_localize(args: argparse.Namespace) -> int:
     from backend.domain.site import SiteError
     from backend.sites import load_site
     from sim.perception_eval import PerceptionEvalError, evaluate_perception
-    from workers.pose import OnnxPoseEstimator, PoseEstimatorConfig, PoseModelError
+    from workers.perception import pipeline_estimator
+    from workers.pose import PoseModelError
 
     try:
         site = load_site(args.run / "site.yaml")
@@ -268,9 +264,7 @@ def run_localize(args: argparse.Namespace) -> int:
     if args.floor_model is not None:
         site = site.model_copy(update={"localization": args.floor_model})
     try:
-        estimator = OnnxPoseEstimator(
-            PoseEstimatorConfig(path=args.model, intra_op_threads=args.threads)
-        )
+        estimator = pipeline_estimator(args.model, args.threads)
     except PoseModelError as exc:
         return fail(str(exc))
     try:

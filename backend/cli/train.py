@@ -25,8 +25,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from backend.cli.common import fail
-from backend.cli.sim import parse_duration
+from backend.cli.common import fail, positive_int
+from backend.cli.sim import duration_argument
 
 DEFAULT_MODEL = Path("models/pose.onnx")
 _SEED_RANGE = re.compile(r"^\s*(\d+)\s*(?:-\s*(\d+))?\s*$")
@@ -47,21 +47,9 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     return tuple(seeds)
 
 
-def _duration(text: str) -> float:
-    try:
-        return parse_duration(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1: {text!r}")
-    return value
+def _given(options: dict[str, Any]) -> dict[str, Any]:
+    """The options the user set; the rest keep their dataclass defaults."""
+    return {name: value for name, value in options.items() if value is not None}
 
 
 def _fraction(text: str) -> float:
@@ -98,17 +86,17 @@ def register_pose_data(commands: Any) -> None:
     )
     parser.add_argument(
         "--duration",
-        type=_duration,
+        type=duration_argument,
         metavar="D",
         help="shop time per day: 15m, 900 (default 15m)",
     )
     parser.add_argument(
         "--every-nth",
-        type=_positive,
+        type=positive_int,
         metavar="N",
         help="keep every N-th frame (default 3)",
     )
-    parser.add_argument("--workers", type=_positive, metavar="N", help="render processes")
+    parser.add_argument("--workers", type=positive_int, metavar="N", help="render processes")
     parser.set_defaults(handler=run_pose_data)
 
 
@@ -121,7 +109,7 @@ def run_pose_data(args: argparse.Namespace) -> int:
         "duration_s": args.duration,
         "every_nth": args.every_nth,
     }
-    recipe = PoseDataRecipe(**{k: v for k, v in given.items() if v is not None})
+    recipe = PoseDataRecipe(**_given(given))
     if EVALUATION_SEED in recipe.seeds:
         return fail(f"--seeds: {EVALUATION_SEED} is the held-out evaluation day; leave it out")
     try:
@@ -149,9 +137,9 @@ def register_pose(commands: Any) -> None:
         metavar="DIR",
         help="checkpoint folder; training resumes from it (default: var/train/<out name>)",
     )
-    parser.add_argument("--steps", type=_positive, metavar="N", help="optimizer steps")
-    parser.add_argument("--batch", type=_positive, metavar="N", help="crops per step")
-    parser.add_argument("--crop", type=_positive, metavar="PX", help="training crop side")
+    parser.add_argument("--steps", type=positive_int, metavar="N", help="optimizer steps")
+    parser.add_argument("--batch", type=positive_int, metavar="N", help="crops per step")
+    parser.add_argument("--crop", type=positive_int, metavar="PX", help="training crop side")
     parser.add_argument("--seed", type=int, metavar="N", help="seed of everything random")
     parser.set_defaults(handler=run_pose)
 
@@ -167,7 +155,7 @@ def run_pose(args: argparse.Namespace) -> int:
         return fail(f"--crop {args.crop}: must be a multiple of 32 (the network's coarsest stride)")
     work: Path = args.work or Path("var/train") / out.stem
     given = {"steps": args.steps, "batch": args.batch, "crop": args.crop, "seed": args.seed}
-    config = TrainConfig(**{k: v for k, v in given.items() if v is not None})
+    config = TrainConfig(**_given(given))
     started = datetime.now(UTC)
     try:
         result = train_pose(args.data, work, config, log=_log)
@@ -211,7 +199,7 @@ def register_pose_eval(commands: Any) -> None:
     )
     parser.add_argument("runs", nargs="+", type=Path, metavar="RUN", help="generated run folders")
     parser.add_argument(
-        "--every-nth", type=_positive, default=1, metavar="N", help="score every N-th frame"
+        "--every-nth", type=positive_int, default=1, metavar="N", help="score every N-th frame"
     )
     parser.add_argument(
         "--conf",

@@ -4,7 +4,8 @@ One short ``demo`` day with seed 1002 (the training days are seeds 101-116), gen
 calibrated site, then ``forgetrace sim localize`` and ``forgetrace train pose-eval`` over it.
 The bounds are floors that today's model clears on this day (see ``models/pose.md``), so a
 worse model or a broken pipeline fails here: the doors meet issue 4's 0.95, the cranes and the
-localization do not yet (median xy about 420 mm against the target's 150).
+localization do not yet (`forgetrace sim localize` on it prints a median xy near 420 mm;
+the target is 150).
 """
 
 from __future__ import annotations
