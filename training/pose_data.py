@@ -20,7 +20,13 @@ realism already varies. ``encode_targets`` turns a crop's objects into the maps 
 - ``symmetric`` (H, W): the cells that regress a crane. Its tongs are symmetric and which arm is
   "left" (smaller y) appears on the left of one camera's image, on the right of the camera
   facing it and one behind the other in a transverse view, so the loss takes the arm tips as an
-  unordered pair there (``training.pose_train.pose_loss``).
+  unordered pair there (``training.pose_train.pose_loss``);
+- ``keypoint_heat`` (``HEAT_CHANNELS``, H, W): per keypoint kind (``HEAT_CHANNEL_OF_SLOT``) the
+  maximum of a round Gaussian around the cell of each *visible* keypoint (v = 2; a hidden one is
+  the regression's guess, not something the map can see), peak exactly 1 there, sigma a tenth of
+  the object's shorter side in cells, at least ``MIN_KEYPOINT_SIGMA``; ``keypoint_offset``
+  (2 x channels, H, W) and ``keypoint_peak`` (channels, H, W): the keypoint's x, y around the
+  centre of its cell, learnt at those peak cells only.
 """
 
 from __future__ import annotations
@@ -35,10 +41,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim.datasets import FLIP_IDX
-from training.pose_model import CLASS_COUNT, KEYPOINTS, STRIDE
+from training.pose_model import CLASS_COUNT, HEAT_CHANNEL_OF_SLOT, HEAT_CHANNELS, KEYPOINTS, STRIDE
 from workers.detections import CRANE
 
 MIN_SIGMA = 0.6
+MIN_KEYPOINT_SIGMA = 0.5
 REGRESSION_LEVEL = 0.5
 
 
@@ -245,6 +252,9 @@ class Targets:
     keypoint_mask: NDArray[np.float32]
     symmetric: NDArray[np.float32]
     """(H, W) 1 where the cell regresses a crane, whose arm tips are an unordered pair."""
+    keypoint_heat: NDArray[np.float32]
+    keypoint_offset: NDArray[np.float32]
+    keypoint_peak: NDArray[np.float32]
 
 
 def encode_targets(crop: Crop, stride: int = STRIDE) -> Targets:
@@ -256,10 +266,27 @@ def encode_targets(crop: Crop, stride: int = STRIDE) -> Targets:
     keypoints = np.zeros((2 * KEYPOINTS, height, width), dtype=np.float32)
     mask = np.zeros((KEYPOINTS, height, width), dtype=np.float32)
     symmetric = np.zeros((height, width), dtype=np.float32)
+    keypoint_heat = np.zeros((HEAT_CHANNELS, height, width), dtype=np.float32)
+    keypoint_offset = np.zeros((2 * HEAT_CHANNELS, height, width), dtype=np.float32)
+    keypoint_peak = np.zeros((HEAT_CHANNELS, height, width), dtype=np.float32)
     cx_grid = np.arange(width, dtype=np.float32) + 0.5
     cy_grid = np.arange(height, dtype=np.float32) + 0.5
     for cls, (x0, y0, x1, y1), kp in zip(crop.classes, crop.boxes, crop.keypoints, strict=True):
         w, h = max(x1 - x0, 1.0), max(y1 - y0, 1.0)
+        sigma = max(min(w, h) / stride / 10, MIN_KEYPOINT_SIGMA)
+        for m, channel in enumerate(HEAT_CHANNEL_OF_SLOT[int(cls)]):
+            if channel is None or kp[m, 2] != 2:
+                continue
+            kx, ky = kp[m, 0] / stride, kp[m, 1] / stride
+            kj, ki = math.floor(kx), math.floor(ky)
+            if not (0 <= kj < width and 0 <= ki < height):
+                continue
+            gx = np.exp(-((cx_grid - (kj + 0.5)) ** 2) / (2 * sigma * sigma))
+            gy = np.exp(-((cy_grid - (ki + 0.5)) ** 2) / (2 * sigma * sigma))
+            keypoint_heat[channel] = np.maximum(keypoint_heat[channel], gy[:, None] * gx[None, :])
+            keypoint_peak[channel, ki, kj] = 1.0
+            keypoint_offset[2 * channel, ki, kj] = kx - (kj + 0.5)
+            keypoint_offset[2 * channel + 1, ki, kj] = ky - (ki + 0.5)
         cx, cy = (x0 + x1) / 2 / stride, (y0 + y1) / 2 / stride
         j, i = math.floor(cx), math.floor(cy)
         if not (0 <= j < width and 0 <= i < height):
@@ -285,4 +312,14 @@ def encode_targets(crop: Crop, stride: int = STRIDE) -> Targets:
             mask[m, rows, cols] = labelled
             keypoints[2 * m, rows, cols] = (kp[m, 0] / stride - ccx) * labelled
             keypoints[2 * m + 1, rows, cols] = (kp[m, 1] / stride - ccy) * labelled
-    return Targets(heat, weight, box, keypoints, mask, symmetric)
+    return Targets(
+        heat,
+        weight,
+        box,
+        keypoints,
+        mask,
+        symmetric,
+        keypoint_heat,
+        keypoint_offset,
+        keypoint_peak,
+    )

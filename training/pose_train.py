@@ -14,7 +14,8 @@ the regression cells weighted by their Gaussian, and binary cross-entropy of the
 visibility there (a crane's two arm tips scored as an unordered pair, the better of the two
 orders: see ``training.pose_data.Targets.symmetric``); plus 1 - IoU of the boxes at those
 cells (weight 2), because a far crane's box is 6 px wide and one pixel of L1 error is a small
-loss there but halves the IoU that mAP@0.5 is scored on.
+loss there but halves the IoU that mAP@0.5 is scored on. The keypoint heat maps get the same
+focal loss over the number of visible keypoints and their sub-cell offsets L1 at the peak cells.
 
 ``export_onnx`` writes ``ExportedPoseNet`` (decoding inside the graph) with a dynamic batch
 axis, and records the layout ``workers.pose`` needs in the file's metadata (``forgetrace_layout``,
@@ -44,9 +45,11 @@ from sim.datasets import FLIP_IDX
 from training.pose_data import Augmenter, LabelledImage, Targets, encode_targets, read_split
 from training.pose_model import (
     CLASS_COUNT,
+    DEFAULT_REFINEMENT,
     KEYPOINTS,
     STRIDE,
     ExportedPoseNet,
+    KeypointRefinement,
     PoseNet,
     PoseNetConfig,
     RawMaps,
@@ -98,24 +101,35 @@ def collate(images: Sequence[np.ndarray], targets: Sequence[Targets]) -> Batch:
         "keypoints": stack("keypoints"),
         "keypoint_mask": stack("keypoint_mask"),
         "symmetric": stack("symmetric"),
+        "keypoint_heat": stack("keypoint_heat"),
+        "keypoint_offset": stack("keypoint_offset"),
+        "keypoint_peak": stack("keypoint_peak"),
     }
 
 
-def pose_loss(maps: RawMaps, batch: Batch) -> dict[str, Tensor]:
-    heat = batch["heat"]
-    logits = maps.scores
+def focal_loss(logits: Tensor, heat: Tensor) -> Tensor:
+    """CenterNet's penalty-reduced focal loss (alpha 2, beta 4) over the number of peaks."""
     positive = heat.eq(1.0).float()
     log_p = functional.logsigmoid(logits)
     log_not_p = functional.logsigmoid(-logits)
     p = torch.sigmoid(logits)
-    centres = positive.sum().clamp(min=1.0)
-    focal = (
+    peaks = positive.sum().clamp(min=1.0)
+    return (
         -(
             (1 - p).pow(2) * log_p * positive
             + p.pow(2) * log_not_p * (1 - heat).pow(4) * (1 - positive)
         ).sum()
-        / centres
+        / peaks
     )
+
+
+def pose_loss(maps: RawMaps, batch: Batch) -> dict[str, Tensor]:
+    focal = focal_loss(maps.scores, batch["heat"])
+    keypoint_heat = focal_loss(maps.keypoint_heat, batch["keypoint_heat"])
+    peak = batch["keypoint_peak"]
+    keypoint_offset = (
+        (maps.keypoint_offset - batch["keypoint_offset"]).abs() * peak.repeat_interleave(2, dim=1)
+    ).sum() / (2 * peak.sum()).clamp(min=1.0)
 
     weight = batch["weight"][:, None]
     cells = weight.sum().clamp(min=1.0)
@@ -141,7 +155,9 @@ def pose_loss(maps: RawMaps, batch: Batch) -> dict[str, Tensor]:
         functional.binary_cross_entropy_with_logits(maps.visibility, chosen, reduction="none")
         * weight
     ).sum() / (KEYPOINTS * cells)
-    total = focal + box + 2.0 * overlap + keypoints + 0.5 * visibility
+    total = (
+        focal + box + 2.0 * overlap + keypoints + 0.5 * visibility + keypoint_heat + keypoint_offset
+    )
     return {
         "total": total,
         "focal": focal,
@@ -149,6 +165,8 @@ def pose_loss(maps: RawMaps, batch: Batch) -> dict[str, Tensor]:
         "iou": overlap,
         "keypoints": keypoints,
         "visibility": visibility,
+        "keypoint_heat": keypoint_heat,
+        "keypoint_offset": keypoint_offset,
     }
 
 
@@ -324,9 +342,15 @@ def layout_metadata() -> dict[str, Any]:
     }
 
 
-def export_onnx(net: PoseNet, path: Path, height: int, width: int) -> None:
+def export_onnx(
+    net: PoseNet,
+    path: Path,
+    height: int,
+    width: int,
+    refinement: KeypointRefinement | None = DEFAULT_REFINEMENT,
+) -> None:
     """Write the decoding model to ``path`` (opset 17, dynamic batch, layout in metadata)."""
-    exported = ExportedPoseNet(net.eval(), height, width).eval()
+    exported = ExportedPoseNet(net.eval(), height, width, refinement).eval()
     example = torch.zeros(1, 3, height, width)
     path.parent.mkdir(parents=True, exist_ok=True)
     with torch.no_grad(), warnings.catch_warnings():
@@ -347,4 +371,7 @@ def export_onnx(net: PoseNet, path: Path, height: int, width: int) -> None:
     entry = model.metadata_props.add()
     entry.key = "forgetrace_layout"
     entry.value = json.dumps(layout_metadata())
+    entry = model.metadata_props.add()
+    entry.key = "forgetrace_keypoint_refinement"
+    entry.value = json.dumps(None if refinement is None else asdict(refinement))
     onnx.save(model, str(path))

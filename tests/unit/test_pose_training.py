@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import random
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -37,7 +38,16 @@ from training.pose_data import (
     parse_label_file,
     read_split,
 )
-from training.pose_model import CLASS_COUNT, KEYPOINTS, STRIDE, ExportedPoseNet, PoseNet, RawMaps
+from training.pose_model import (
+    CLASS_COUNT,
+    HEAT_CHANNEL_OF_SLOT,
+    KEYPOINTS,
+    STRIDE,
+    ExportedPoseNet,
+    KeypointRefinement,
+    PoseNet,
+    RawMaps,
+)
 from training.pose_train import box_iou, collate, pose_loss
 from workers.pose import LetterboxTransform, decode_ultralytics_pose
 
@@ -84,6 +94,8 @@ def perfect_maps(targets: Targets) -> RawMaps:
         box=batch(targets.box),
         keypoints=batch(targets.keypoints),
         visibility=batch(np.where(targets.keypoint_mask > 0, 10.0, -10.0).astype(np.float32)),
+        keypoint_heat=batch(np.where(targets.keypoint_heat == 1.0, 10.0, -10.0).astype(np.float32)),
+        keypoint_offset=batch(targets.keypoint_offset),
     )
 
 
@@ -146,12 +158,7 @@ def test_only_the_peak_of_a_spread_out_score_scores() -> None:
     targets = encode_targets(three_objects())
     heat = np.clip(targets.heat, 1e-6, 1 - 1e-6)
     perfect = perfect_maps(targets)
-    maps = RawMaps(
-        torch.from_numpy(np.log(heat / (1 - heat)))[None],  # sigmoid(scores) = heat
-        perfect.box,
-        perfect.keypoints,
-        perfect.visibility,
-    )
+    maps = replace(perfect, scores=torch.from_numpy(np.log(heat / (1 - heat)))[None])
     exported = ExportedPoseNet(PoseNet(), SIZE, SIZE).eval()
     exported.net = FixedMaps(maps)
     with torch.no_grad():
@@ -185,6 +192,107 @@ def test_the_inference_decoder_reads_the_exported_output_back_into_the_labels() 
     # the door's model keypoints 1, 2 land in Detections' slots 0, 1; slot 2 is unused
     np.testing.assert_allclose(door[:2, :2], KEYPOINT_LABELS[1, 1:, :2], atol=1e-3)
     assert door[2, 2] == 0.0
+
+
+# --- keypoint heat maps and the snap to their peaks ---------------------------------------------
+
+
+def exported_rows(maps: RawMaps, refinement: KeypointRefinement | None) -> NDArray[np.float32]:
+    exported = ExportedPoseNet(PoseNet(), SIZE, SIZE, refinement).eval()
+    exported.net = FixedMaps(maps)
+    with torch.no_grad():
+        rows: NDArray[np.float32] = exported(torch.zeros(1, 3, SIZE, SIZE))[0].T.numpy()
+    return rows
+
+
+def keypoints_at_centre(rows: NDArray[np.float32], box: NDArray[np.float32]) -> NDArray[np.float32]:
+    i, j = centre_cell(box)
+    row = rows[i * (SIZE // STRIDE) + j]
+    keypoints: NDArray[np.float32] = row[4 + CLASS_COUNT :].reshape(KEYPOINTS, 3)[:, :2]
+    return keypoints
+
+
+def with_regression_off(maps: RawMaps, box: NDArray[np.float32], dx: float) -> RawMaps:
+    """``maps`` with every keypoint the cell centred on ``box`` regresses ``dx`` cells off in x."""
+    i, j = centre_cell(box)
+    keypoints = maps.keypoints.clone()
+    keypoints[0, 0::2, i, j] += dx
+    return replace(maps, keypoints=keypoints)
+
+
+def test_each_visible_keypoint_peaks_at_1_in_its_kind_s_map_with_its_sub_cell_offset() -> None:
+    targets = encode_targets(three_objects())
+    crane, door, far = KEYPOINT_LABELS
+    expected = {  # (channel, row, column) -> the keypoint, for the visible ones only
+        (channel(CRANE, 0), *cell_of(crane[0])): crane[0],
+        (channel(CRANE, 1), *cell_of(crane[1])): crane[1],
+        (channel(CRANE, 2), *cell_of(crane[2])): crane[2],
+        (channel(DOOR, 1), *cell_of(door[1])): door[1],
+        (channel(CRANE, 0), *cell_of(far[0])): far[0],
+        (channel(CRANE, 2), *cell_of(far[2])): far[2],
+    }
+    peaks = {tuple(int(v) for v in index) for index in np.argwhere(targets.keypoint_peak > 0)}
+    assert peaks == set(expected)  # the hidden door edge and far-crane arm tip have none
+    assert HEAT_CHANNEL_OF_SLOT[CRANE][1] == HEAT_CHANNEL_OF_SLOT[CRANE][2]  # tips: one kind
+    for (c, i, j), keypoint in expected.items():
+        assert targets.keypoint_heat[c, i, j] == 1.0
+        x, y = targets.keypoint_offset[2 * c, i, j], targets.keypoint_offset[2 * c + 1, i, j]
+        np.testing.assert_allclose(
+            [(x + j + 0.5) * STRIDE, (y + i + 0.5) * STRIDE], keypoint[:2], atol=1e-4
+        )
+    assert targets.keypoint_heat.max() <= 1.0
+    assert (targets.keypoint_heat == 1.0).sum() == len(expected)
+
+
+def channel(cls: int, slot: int) -> int:
+    kind = HEAT_CHANNEL_OF_SLOT[cls][slot]
+    assert kind is not None
+    return kind
+
+
+def cell_of(keypoint: NDArray[np.float32]) -> tuple[int, int]:
+    return math.floor(keypoint[1] / STRIDE), math.floor(keypoint[0] / STRIDE)
+
+
+def test_a_large_object_s_keypoints_regressed_off_snap_to_the_peaks_of_their_kind() -> None:
+    maps = with_regression_off(perfect_maps(encode_targets(three_objects())), BOXES[0], 1.25)
+    crane = KEYPOINT_LABELS[0]
+    plain = keypoints_at_centre(exported_rows(maps, None), BOXES[0])
+    np.testing.assert_allclose(plain, crane[:, :2] + [1.25 * STRIDE, 0.0], atol=1e-4)
+    snapped = keypoints_at_centre(exported_rows(maps, KeypointRefinement()), BOXES[0])
+    # 10 px off is within the gate (0.4 of the 48 px box): each point finds its own peak, the
+    # two arm tips (one map) each the nearer one
+    np.testing.assert_allclose(snapped, crane[:, :2], atol=1e-4)
+
+
+def test_a_small_object_keeps_its_regressed_keypoints() -> None:
+    maps = with_regression_off(perfect_maps(encode_targets(three_objects())), BOXES[2], 0.25)
+    far = keypoints_at_centre(exported_rows(maps, KeypointRefinement()), BOXES[2])
+    # 6 px wide: under min_object_px, so the 2 px of regression error stays
+    np.testing.assert_allclose(far[0], KEYPOINT_LABELS[2, 0, :2] + [2.0, 0.0], atol=1e-4)
+
+
+def test_a_peak_beyond_the_gate_or_below_the_score_floor_is_not_taken() -> None:
+    perfect = perfect_maps(encode_targets(three_objects()))
+    far_off = with_regression_off(perfect, BOXES[0], 3.0)  # 24 px: beyond 0.4 x 48 px
+    kept = keypoints_at_centre(exported_rows(far_off, KeypointRefinement()), BOXES[0])
+    np.testing.assert_allclose(kept[0], KEYPOINT_LABELS[0, 0, :2] + [24.0, 0.0], atol=1e-4)
+    faint = replace(
+        with_regression_off(perfect, BOXES[0], 1.25),
+        keypoint_heat=torch.where(perfect.keypoint_heat > 0, -1.0, -10.0),  # sigmoid 0.27 ...
+    )
+    weak = KeypointRefinement(min_peak=0.3)  # ... under this floor
+    kept = keypoints_at_centre(exported_rows(faint, weak), BOXES[0])
+    np.testing.assert_allclose(kept[0], KEYPOINT_LABELS[0, 0, :2] + [10.0, 0.0], atol=1e-4)
+
+
+def test_a_door_s_edges_snap_to_door_edge_peaks_not_to_a_crane_s() -> None:
+    targets = encode_targets(three_objects())
+    maps = with_regression_off(perfect_maps(targets), BOXES[1], -0.75)
+    door = keypoints_at_centre(exported_rows(maps, KeypointRefinement()), BOXES[1])
+    np.testing.assert_allclose(door[1], KEYPOINT_LABELS[1, 1, :2], atol=1e-4)  # visible: snapped
+    # the hidden right edge has no peak of its own and the left edge's is 75 px away: kept
+    np.testing.assert_allclose(door[2], KEYPOINT_LABELS[1, 2, :2] - [6.0, 0.0], atol=1e-4)
 
 
 # --- the heat map and the regression cells ------------------------------------------------------
@@ -434,13 +542,24 @@ def loss_batch() -> tuple[RawMaps, dict[str, Tensor], Targets]:
 def test_the_loss_of_perfect_maps_is_nearly_0() -> None:
     maps, batch, _ = loss_batch()
     parts = pose_loss(maps, batch)
-    assert set(parts) == {"total", "focal", "box", "iou", "keypoints", "visibility"}
+    assert set(parts) == {
+        "total",
+        "focal",
+        "box",
+        "iou",
+        "keypoints",
+        "visibility",
+        "keypoint_heat",
+        "keypoint_offset",
+    }
     assert parts["box"].item() < 1e-6
     assert parts["iou"].item() < 1e-5
     assert parts["keypoints"].item() < 1e-6
     assert 0 <= parts["focal"].item() < 1e-3
     assert 0 <= parts["visibility"].item() < 1e-3
-    assert parts["total"].item() < 2e-3
+    assert 0 <= parts["keypoint_heat"].item() < 1e-3
+    assert parts["keypoint_offset"].item() < 1e-6
+    assert parts["total"].item() < 3e-3
 
 
 def test_a_wrong_keypoint_raises_the_keypoint_term_and_only_it() -> None:
@@ -448,12 +567,12 @@ def test_a_wrong_keypoint_raises_the_keypoint_term_and_only_it() -> None:
     i, j = centre_cell(BOXES[0])
     wrong = maps.keypoints.clone()
     wrong[0, 2, i, j] += 1.0  # the crane's left arm tip 1 cell off in x at its centre cell
-    parts = pose_loss(RawMaps(maps.scores, maps.box, wrong, maps.visibility), batch)
+    parts = pose_loss(replace(maps, keypoints=wrong), batch)
     base = pose_loss(maps, batch)
     labelled_weight = float((targets.keypoint_mask * targets.weight).sum() * 2)
     # the error is weighted by the centre cell's weight (1) over the labelled coordinates' weight
     assert parts["keypoints"].item() == pytest.approx(1.0 / labelled_weight, rel=1e-4)
-    for name in ("focal", "box", "iou", "visibility"):
+    for name in ("focal", "box", "iou", "visibility", "keypoint_heat", "keypoint_offset"):
         assert parts[name].item() == pytest.approx(base[name].item(), abs=1e-9), name
 
 
@@ -467,10 +586,10 @@ def swap_tips(keypoints: Tensor, i: int, j: int) -> Tensor:
 def test_a_crane_with_its_arm_tips_exchanged_costs_nothing_a_door_with_its_edges_does() -> None:
     maps, batch, _ = loss_batch()
     i, j = centre_cell(BOXES[0])
-    crane = RawMaps(maps.scores, maps.box, swap_tips(maps.keypoints, i, j), maps.visibility)
+    crane = replace(maps, keypoints=swap_tips(maps.keypoints, i, j))
     assert pose_loss(crane, batch)["keypoints"].item() < 1e-6
     i, j = centre_cell(BOXES[1])
-    door = RawMaps(maps.scores, maps.box, swap_tips(maps.keypoints, i, j), maps.visibility)
+    door = replace(maps, keypoints=swap_tips(maps.keypoints, i, j))
     assert pose_loss(door, batch)["keypoints"].item() > 1e-3
 
 
@@ -479,10 +598,7 @@ def test_an_unlabelled_keypoint_costs_nothing() -> None:
     i, j = centre_cell(BOXES[1])
     junk = maps.keypoints.clone()
     junk[0, 0:2, i, j] = 5.0  # the door's padding slot 0
-    assert (
-        pose_loss(RawMaps(maps.scores, maps.box, junk, maps.visibility), batch)["keypoints"].item()
-        < 1e-6
-    )
+    assert pose_loss(replace(maps, keypoints=junk), batch)["keypoints"].item() < 1e-6
 
 
 def test_a_wrong_box_raises_the_box_and_iou_terms() -> None:
@@ -490,7 +606,7 @@ def test_a_wrong_box_raises_the_box_and_iou_terms() -> None:
     i, j = centre_cell(BOXES[0])
     wrong = maps.box.clone()
     wrong[0, 0, i, j] += 2.0  # 2 cells off: this 6-cell box keeps IoU 4/8 = 1/2
-    parts = pose_loss(RawMaps(maps.scores, wrong, maps.keypoints, maps.visibility), batch)
+    parts = pose_loss(replace(maps, box=wrong), batch)
     assert parts["box"].item() > 0.01
     assert parts["iou"].item() > 0.01
 
@@ -500,8 +616,28 @@ def test_a_missed_centre_raises_the_focal_term() -> None:
     i, j = centre_cell(BOXES[0])
     missed = maps.scores.clone()
     missed[0, CRANE, i, j] = -10.0
-    parts = pose_loss(RawMaps(missed, maps.box, maps.keypoints, maps.visibility), batch)
+    parts = pose_loss(replace(maps, scores=missed), batch)
     assert parts["focal"].item() > 1.0  # one of three centres at log(sigmoid(-10)) ~ -10
+
+
+def test_a_wrong_keypoint_offset_raises_only_the_offset_term() -> None:
+    maps, batch, targets = loss_batch()
+    channel, i, j = (int(v) for v in np.argwhere(targets.keypoint_peak > 0)[0])
+    wrong = maps.keypoint_offset.clone()
+    wrong[0, 2 * channel, i, j] += 0.5
+    parts = pose_loss(replace(maps, keypoint_offset=wrong), batch)
+    peaks = float(targets.keypoint_peak.sum())
+    assert parts["keypoint_offset"].item() == pytest.approx(0.5 / (2 * peaks), rel=1e-4)
+    assert parts["keypoint_heat"].item() < 1e-3
+
+
+def test_a_missed_keypoint_peak_raises_the_keypoint_heat_term() -> None:
+    maps, batch, targets = loss_batch()
+    channel, i, j = (int(v) for v in np.argwhere(targets.keypoint_peak > 0)[0])
+    missed = maps.keypoint_heat.clone()
+    missed[0, channel, i, j] = -10.0
+    parts = pose_loss(replace(maps, keypoint_heat=missed), batch)
+    assert parts["keypoint_heat"].item() > 1.0  # one of six peaks at log(sigmoid(-10)) ~ -10
 
 
 # --- label files --------------------------------------------------------------------------------
