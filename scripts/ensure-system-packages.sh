@@ -10,9 +10,25 @@ need() {  # need COMMAND-OR-PATH PACKAGE
     else command -v "$1" >/dev/null 2>&1 || missing+=("$2"); fi
 }
 
+need_import() {  # need_import MODULE PACKAGE: MODULE importable by the system /usr/bin/python3
+    [[ -x /usr/bin/python3 ]] && /usr/bin/python3 -c "import $1" >/dev/null 2>&1 || missing+=("$2")
+}
+
 need /usr/lib/postgresql/15/bin/initdb postgresql-15
 need runuser util-linux
 need ffmpeg ffmpeg
+
+# The RTSP server of tests/integration/test_sources_rtsp.py: GStreamer's, through PyGObject,
+# under the system interpreter (NOTES.md, "Video and RTSP").
+gst="/usr/lib/$(uname -m)-linux-gnu/gstreamer-1.0"
+need /usr/bin/python3 python3
+need_import gi python3-gi
+need "/usr/lib/$(uname -m)-linux-gnu/girepository-1.0/GstRtspServer-1.0.typelib" \
+    gir1.2-gst-rtsp-server-1.0
+need "$gst/libgstisomp4.so" gstreamer1.0-plugins-good   # qtdemux, and rtph264pay in libgstrtp
+need "$gst/libgstvideoparsersbad.so" gstreamer1.0-plugins-bad   # h264parse
+need "$gst/libgstx264.so" gstreamer1.0-plugins-ugly
+need "$gst/libgstlibav.so" gstreamer1.0-libav
 
 if ((${#missing[@]} == 0)); then
     exit 0
