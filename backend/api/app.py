@@ -1,7 +1,9 @@
 """The FastAPI application: built by ``create_app`` around a store, a site and a live projector.
 
 The projector follows the store in a background thread for the app's lifetime; the routes only
-read from it. Nothing is built at import time.
+read from it. Workers write through the ingest router (``backend.api.ingest``), authorised by
+the API tokens of ``tokens``. A store that cannot be reached answers 503 on every route, so a
+worker knows to spool and retry. Nothing is built at import time.
 """
 
 from __future__ import annotations
@@ -12,17 +14,30 @@ from contextlib import asynccontextmanager
 from datetime import datetime
 from typing import Annotated
 
-from fastapi import FastAPI, HTTPException, Query
+from fastapi import FastAPI, HTTPException, Query, Request, status
+from fastapi.responses import JSONResponse
 
+from backend.api.ingest import ingest_router
 from backend.api.schemas import EventPage, Health, LoggedFact, StateView
 from backend.domain.projection import state_json
 from backend.domain.site import Site
 from backend.domain.timestamps import normalize
 from backend.projector import LiveProjector
 from backend.store.base import EventStore
+from backend.store.errors import SchemaNotReady, StoreUnavailable
+from backend.store.tokens import TokenRegistry
+
+RETRY_AFTER_S = 5
+"""What a 503 asks a client to wait before it tries again."""
 
 
-def create_app(store: EventStore, site: Site, snapshot_every: int = 1_000) -> FastAPI:
+def create_app(
+    store: EventStore,
+    site: Site,
+    snapshot_every: int = 1_000,
+    tokens: TokenRegistry | None = None,
+) -> FastAPI:
+    """The API over ``store``; without ``tokens`` no API token exists and ingest answers 401."""
     projector = LiveProjector(store, site, snapshot_every=snapshot_every)
     stop = threading.Event()
 
@@ -46,6 +61,10 @@ def create_app(store: EventStore, site: Site, snapshot_every: int = 1_000) -> Fa
     )
     app.state.projector = projector
     app.state.store = store
+    app.state.tokens = tokens
+    app.add_exception_handler(StoreUnavailable, _store_unavailable)
+    app.add_exception_handler(SchemaNotReady, _store_unavailable)
+    app.include_router(ingest_router(store, tokens))
 
     @app.get("/api/health", response_model=Health, tags=["system"])
     def health() -> Health:
@@ -80,3 +99,11 @@ def create_app(store: EventStore, site: Site, snapshot_every: int = 1_000) -> Fa
         return EventPage(events=page, next_after=next_after, head=store.head())
 
     return app
+
+
+async def _store_unavailable(request: Request, exc: Exception) -> JSONResponse:
+    return JSONResponse(
+        status_code=status.HTTP_503_SERVICE_UNAVAILABLE,
+        content={"detail": f"the event store is unavailable: {exc}"},
+        headers={"Retry-After": str(RETRY_AFTER_S)},
+    )

@@ -49,3 +49,31 @@ class EventPage(BaseModel):
     events: list[LoggedFact]
     next_after: int = Field(description="Pass as `after` to read the next page.")
     head: int
+
+
+class FactsIngested(BaseModel):
+    """What ``POST /api/ingest/facts`` did with a batch (a resent batch appends nothing)."""
+
+    appended: int = Field(description="Facts written to the log now.")
+    duplicates: int = Field(description="Facts already in the log (or repeated in the batch).")
+    head: int = Field(description="Last position in the event log after the append.")
+
+
+class TelemetryIngested(BaseModel):
+    """What ``POST /api/ingest/telemetry`` did with a batch of crane positions."""
+
+    appended: int = Field(description="Positions stored now.")
+    duplicates: int = Field(description="Positions already stored for that crane and instant.")
+
+
+class Problem(BaseModel):
+    """An error answer: what went wrong, in words that name the cause."""
+
+    detail: str
+
+
+class EventIdConflict(BaseModel):
+    """409 from ingest: an event id already used by other content; the batch stored nothing."""
+
+    detail: str
+    event_id: str = Field(description="The event id that is used by a fact with other content.")

@@ -13,7 +13,17 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-SUBCOMMAND_MODULES = ("replay", "evaluate", "db", "demo", "serve", "calibrate", "sim", "train")
+SUBCOMMAND_MODULES = (
+    "replay",
+    "evaluate",
+    "db",
+    "demo",
+    "serve",
+    "users",
+    "calibrate",
+    "sim",
+    "train",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

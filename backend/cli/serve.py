@@ -21,6 +21,7 @@ def run(args: argparse.Namespace) -> int:
     from backend.api.app import create_app
     from backend.store import open_store
     from backend.store.migrate import upgrade
+    from backend.store.tokens import open_token_registry
 
     settings = load_settings()
     try:
@@ -29,9 +30,11 @@ def run(args: argparse.Namespace) -> int:
         return fail(str(exc))
     upgrade(settings.database_url)
     store = open_store(settings.database_url)
-    app = create_app(store, site, snapshot_every=settings.snapshot_every)
+    tokens = open_token_registry(settings.database_url)
+    app = create_app(store, site, snapshot_every=settings.snapshot_every, tokens=tokens)
     try:
         uvicorn.run(app, host=args.host, port=args.port, log_level="info")
     finally:
+        tokens.close()
         store.close()
     return 0

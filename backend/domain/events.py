@@ -17,11 +17,12 @@ from __future__ import annotations
 import json
 import uuid
 from collections.abc import Iterator
+from datetime import datetime
 from typing import Annotated, Any, Literal, TypeAlias
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
-from backend.domain.timestamps import UtcTime
+from backend.domain.timestamps import UtcTime, format_time
 
 EntityId = Annotated[
     str,
@@ -73,6 +74,20 @@ class _Fact(_Model):
         content = self.model_dump(mode="json", exclude_none=True, exclude={"id", "recorded"})
         canonical = json.dumps(content, sort_keys=True, separators=(",", ":"))
         return str(uuid.uuid5(_FACT_ID_NAMESPACE, canonical))
+
+
+def keyed_event_id(site: str, subject: str, kind: str, time: datetime) -> str:
+    """A deterministic event id for the observation of ``kind`` about ``subject`` at ``time``.
+
+    A UUIDv5 of (site, crane or workpiece, fact type, time to the millisecond): perception run
+    twice over the same video names the same primitive the same way even if its confidence or
+    coordinates differ in the last digit, so the store keeps one and refuses the other as an id
+    reused for other content instead of logging the observation twice. Content-derived ids
+    (``event_id`` without ``id``) hash a JSON object, these a JSON array: they never coincide.
+    Raises ``NaiveTimeError`` for a time without an offset.
+    """
+    key = json.dumps([site, subject, kind, format_time(time)], separators=(",", ":"))
+    return str(uuid.uuid5(_FACT_ID_NAMESPACE, key))
 
 
 class ActivityObserved(_Fact):

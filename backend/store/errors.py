@@ -15,7 +15,9 @@ it touches the database, the same error the JSONL readers raise.
      ├── ConcurrencyConflict    expected_position is not the head (optimistic concurrency)
      ├── EventIdReused          an event id already stored (or repeated) with other content
      ├── AppendOnlyViolation    an UPDATE, DELETE or TRUNCATE refused by the log's triggers
-     └── UnreadableEvent        a stored row no longer validates as a fact
+     ├── UnreadableEvent        a stored row no longer validates as a fact
+     ├── TokenNameTaken         an API token of that name exists (names are never reused)
+     └── UnknownToken           no API token has that name
 """
 
 from __future__ import annotations
@@ -77,3 +79,28 @@ class AppendOnlyViolation(StoreError):
 
 class UnreadableEvent(StoreError):
     """A stored row that does not validate as a fact (a vocabulary change without an upcaster)."""
+
+
+class TokenNameTaken(StoreError):
+    """An API token of this name exists already, live or revoked: names are never reused."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__(
+            f"an API token named {name!r} exists already (names are never reused, even after "
+            "a revocation): choose another name"
+        )
+        self.name = name
+
+    def __reduce__(self) -> tuple[type[TokenNameTaken], tuple[str]]:
+        return (type(self), (self.name,))
+
+
+class UnknownToken(StoreError):
+    """No API token has this name."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__(f"no API token is named {name!r} (`forgetrace users token list`)")
+        self.name = name
+
+    def __reduce__(self) -> tuple[type[UnknownToken], tuple[str]]:
+        return (type(self), (self.name,))

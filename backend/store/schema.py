@@ -10,6 +10,10 @@ migration refuse UPDATE, DELETE and (PostgreSQL) TRUNCATE on it.
 retention period, so it deliberately has no append-only triggers. One row per crane and
 millisecond: a resent position is the same row.
 
+``api_tokens`` holds the bearer tokens that workers present to the ingest API: a name, the
+scopes it grants, the SHA-256 of its secret (never the secret), when it was created and, once
+revoked, when. A name is never reused, so a revoked token stays on record under its name.
+
 ``SCHEMA_REVISION`` is the Alembic revision this code reads and writes; ``open_store`` refuses
 a database at any other revision (a test checks it is the migrations' head).
 """
@@ -18,7 +22,7 @@ from __future__ import annotations
 
 import sqlalchemy as sa
 
-SCHEMA_REVISION = "0001"
+SCHEMA_REVISION = "0002"
 
 # SQLite makes a column declared exactly INTEGER PRIMARY KEY an alias of the rowid, so the log
 # is stored in position order without a second index; BIGINT would not alias it.
@@ -53,4 +57,15 @@ crane_positions = sa.Table(
     sa.Column("quality", sa.String(16), nullable=True),
     sa.Column("cameras", sa.Text(), nullable=True),
     sa.Column("residual_mm", sa.Double(), nullable=True),
+)
+
+api_tokens = sa.Table(
+    "api_tokens",
+    metadata,
+    sa.Column("name", sa.String(64), primary_key=True),
+    sa.Column("secret_sha256", sa.String(64), nullable=False),
+    sa.Column("scopes", sa.String(200), nullable=False),
+    sa.Column("created_ms", sa.BigInteger(), nullable=False),
+    sa.Column("revoked_ms", sa.BigInteger(), nullable=True),
+    sa.UniqueConstraint("secret_sha256", name="uq_api_tokens_secret_sha256"),
 )

@@ -94,6 +94,19 @@ def translate_errors(url: str, action: str) -> Iterator[None]:
         raise translate(exc, url, action) from exc
 
 
+def check_schema_revision(conn: Connection, url: str) -> None:
+    """``SchemaNotReady`` unless the database is at ``SCHEMA_REVISION``, the one this code uses."""
+    revision = None
+    if sa.inspect(conn).has_table("alembic_version"):
+        revision = conn.execute(sa.text("SELECT version_num FROM alembic_version")).scalar()
+    if revision != SCHEMA_REVISION:
+        found = "no forgetrace schema" if revision is None else f"schema revision {revision}"
+        raise SchemaNotReady(
+            f"{url} has {found}, this version of forgetrace needs revision "
+            f"{SCHEMA_REVISION}: run `forgetrace db upgrade --url URL`"
+        )
+
+
 class SqlEventStore(EventStore):
     """The event store over a SQLAlchemy engine; adapters add locking and notifications."""
 
@@ -132,16 +145,7 @@ class SqlEventStore(EventStore):
 
     def _check_schema(self) -> None:
         with translate_errors(self._url, "opening the event store"), self._connection() as conn:
-            inspector = sa.inspect(conn)
-            revision = None
-            if inspector.has_table("alembic_version"):
-                revision = conn.execute(sa.text("SELECT version_num FROM alembic_version")).scalar()
-        if revision != SCHEMA_REVISION:
-            found = "no forgetrace schema" if revision is None else f"schema revision {revision}"
-            raise SchemaNotReady(
-                f"{self._url} has {found}, this version of forgetrace needs revision "
-                f"{SCHEMA_REVISION}: run `forgetrace db upgrade --url URL`"
-            )
+            check_schema_revision(conn, self._url)
 
     # -- writing ------------------------------------------------------------------------
 
