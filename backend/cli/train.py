@@ -3,6 +3,8 @@
     forgetrace train pose-data --out DIR [--seeds A-B] [--duration D] [--every-nth N]
     forgetrace train pose --data DIR [--out models/pose.onnx] [--work DIR] [--steps N] ...
     forgetrace train pose-eval --model FILE RUN... [--every-nth N] [--json]
+    forgetrace train activity-data | activity | activity-eval | activity-ablation
+      (backend.cli.train_activity)
 
 ``pose-data`` generates one twin day per seed, each under its own light and noise, and exports
 them as one YOLO-pose dataset (``training.pose_runs``). ``pose`` trains the pose network on it
@@ -68,6 +70,9 @@ def register(subparsers: Any) -> None:
     register_pose_data(commands)
     register_pose(commands)
     register_pose_eval(commands)
+    from backend.cli import train_activity
+
+    train_activity.register(commands)
 
 
 def register_pose_data(commands: Any) -> None:

@@ -349,7 +349,7 @@ def test_the_cli_names_the_known_scenarios_and_refuses_a_bad_duration(
 ) -> None:
     out = str(tmp_path / "run")
     assert main(["sim", "generate", "--scenario", "nope", "--seed", "1", "--out", out]) == 2
-    assert "known: demo, paper" in capsys.readouterr().err
+    assert "known: demo, handling, paper" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exit_info:
         main(["sim", "generate", "--scenario", "demo", "--seed", "1", "--duration", "2 days",
               "--out", out])  # fmt: skip

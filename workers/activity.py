@@ -1,0 +1,143 @@
+"""Activity classification at inference: the ONNX classifier, view fusion and t_act (eq. 5).
+
+``OnnxActivityClassifier(path).classify(views)`` takes one proposal's view clips (each
+``workers.clips.CLIP_FRAMES`` RGB crops of ``CLIP_SIZE`` pixels, one clip per camera that saw the
+crane) and returns an ``ActivityDecision``: the primitive, its confidence, and each view's
+class probabilities. Views are fused by the mean of their probabilities: a camera that sees the
+crane 6 px wide is unsure rather than wrong, and averaging lets the closer view decide.
+
+``representative_time(fixes)`` is t_act: the paper refines it "using kernel density estimation
+over the equipment trajectory, with the peak density indicating the most likely instant". Here
+the density is a Gaussian kernel density over the proposal's 3-D fixes (x, y, z), bandwidth
+``KDE_BANDWIDTH_MM`` per axis, evaluated at each fix, and t_act is the time of the fix where it
+peaks among the fixes at the bottom of the hoist's stroke (within ``BOTTOM_BAND_MM`` of the 10th
+percentile of z: the lowest fix alone is the one most likely to be noise). During a grasp or a
+release the crane stands while the hoist goes down, waits while the tongs close or open, and
+comes back up; the wait at the bottom is the handling. Over all the fixes the density peaks at
+the top instead, where the crane also waits before lowering and after lifting: on the twin's
+true trajectories (122 grasps and releases of 18 runs, 150 mm of noise added in x and y and
+140 mm in z, the localizer's) the unrestricted peak was a median 17 s off the handling instant,
+the bottom one 4 s (90 % within 8 s).
+Ties go to the earliest fix. Pure numpy; no I/O but reading the model.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from backend.domain.events import CranePosition
+from workers.clips import CLIP_FRAMES, CLIP_SIZE
+
+LABELS = ("grasp", "release", "none")
+KDE_BANDWIDTH_MM = 150.0
+"""Of the t_act density: about the multi-view localization's error, so noise in the fixes
+does not split one dwell into several peaks, and well under a hoist stroke (1-1.5 m)."""
+BOTTOM_BAND_MM = 300.0
+
+
+class ActivityModelError(RuntimeError):
+    """A classifier file that cannot be used; names the file."""
+
+
+@dataclass(frozen=True)
+class ActivityDecision:
+    activity: str
+    confidence: float
+    """The fused probability of ``activity``."""
+    probabilities: dict[str, float]
+    """Fused, per primitive."""
+    views: tuple[dict[str, float], ...]
+    """Per view clip, in the order given."""
+
+
+class OnnxActivityClassifier:
+    def __init__(self, path: Path, threads: int = 1) -> None:
+        import onnxruntime as ort
+
+        if not Path(path).is_file():
+            raise ActivityModelError(f"{path}: no such activity model")
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+        try:
+            self.session = ort.InferenceSession(
+                str(path), options, providers=["CPUExecutionProvider"]
+            )
+        except Exception as exc:  # onnxruntime raises its own untyped errors
+            raise ActivityModelError(f"{path}: not a usable ONNX model ({exc})") from exc
+        raw = self.session.get_modelmeta().custom_metadata_map.get("forgetrace_activity")
+        if raw is None:
+            raise ActivityModelError(f"{path}: no forgetrace_activity metadata")
+        meta = json.loads(raw)
+        self.labels: tuple[str, ...] = tuple(meta["labels"])
+        self.frames = int(meta["frames"])
+        self.size = int(meta["size"])
+        if set(self.labels) != set(LABELS):
+            raise ActivityModelError(f"{path}: labels {self.labels}, expected {LABELS}")
+        if (self.frames, self.size) != (CLIP_FRAMES, CLIP_SIZE):
+            raise ActivityModelError(
+                f"{path}: clips of {self.frames} x {self.size} px; the pipeline cuts "
+                f"{CLIP_FRAMES} x {CLIP_SIZE} px"
+            )
+        self.path = Path(path)
+
+    def probabilities(
+        self, views: Sequence[NDArray[np.uint8]]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float32]]:
+        """Per view clip (T, S, S, 3) RGB: class probabilities (V, 3) in ``LABELS`` order, and
+        the attention maps (V, T', H', W')."""
+        for k, clip in enumerate(views):
+            if clip.shape != (self.frames, self.size, self.size, 3) or clip.dtype != np.uint8:
+                raise ValueError(
+                    f"view {k}: clip of shape {clip.shape} {clip.dtype}, expected "
+                    f"({self.frames}, {self.size}, {self.size}, 3) uint8"
+                )
+        batch = np.stack(views).astype(np.float32).transpose(0, 4, 1, 2, 3) / 255.0
+        probabilities, attention = self.session.run(None, {"clips": batch})
+        order = [self.labels.index(label) for label in LABELS]
+        return np.asarray(probabilities, dtype=np.float64)[:, order], np.asarray(attention)
+
+    def classify(self, views: Sequence[NDArray[np.uint8]]) -> ActivityDecision:
+        if not views:
+            raise ValueError("a proposal needs at least one view clip to classify")
+        per_view, _ = self.probabilities(views)
+        return fuse(per_view)
+
+
+def fuse(per_view: NDArray[np.float64]) -> ActivityDecision:
+    """The decision of (V, 3) view probabilities: their mean, its best primitive."""
+    fused = per_view.mean(axis=0)
+    best = int(np.argmax(fused))
+    return ActivityDecision(
+        activity=LABELS[best],
+        confidence=float(fused[best]),
+        probabilities={label: float(p) for label, p in zip(LABELS, fused, strict=True)},
+        views=tuple(
+            {label: float(p) for label, p in zip(LABELS, row, strict=True)} for row in per_view
+        ),
+    )
+
+
+def representative_time(
+    fixes: Sequence[CranePosition],
+    bandwidth_mm: float = KDE_BANDWIDTH_MM,
+    bottom_band_mm: float = BOTTOM_BAND_MM,
+) -> datetime:
+    """t_act of a proposal's fixes (module docstring)."""
+    if not fixes:
+        raise ValueError("a proposal without fixes has no representative time")
+    points = np.array([(f.x, f.y, f.z) for f in fixes], dtype=np.float64)
+    if not np.isfinite(points).all():
+        raise ValueError("a fix has a non-finite coordinate")
+    differences = (points[:, None, :] - points[None, :, :]) / bandwidth_mm
+    density = np.exp(-0.5 * (differences**2).sum(axis=2)).sum(axis=1)
+    bottom = points[:, 2] <= np.percentile(points[:, 2], 10) + bottom_band_mm
+    density[~bottom] = -1.0
+    return fixes[int(np.argmax(density))].time
