@@ -36,6 +36,7 @@ from sim.recording import CameraRecording, RecordedFrame, read_run
 from sim.truth import StationaryInterval
 from workers.clips import (
     CLIP_FRAMES,
+    MIN_VIEW_FRAMES,
     STORED_SIDE_FACTOR,
     STORED_SIZE,
     crop,
@@ -46,7 +47,6 @@ from workers.detections import CRANE_KEYPOINTS
 
 LABELS: Final = ("grasp", "release", "none")
 """Class order of the classifier's output (the paper's primitives)."""
-MIN_VIEW_FRAMES = 4
 SPLITS: Final = ("train", "val", "test")
 
 

@@ -36,6 +36,9 @@ SIDE_FACTOR = 2.0
 """The crop's side over the box's longer side: the box and half of it again on every side."""
 MIN_BOX_PX = 16.0
 """A far crane's box is 6 px wide; its crop still shows 32 px of the scene around it."""
+MIN_VIEW_FRAMES = 4
+"""A camera contributes a view clip to an interval only if it saw the crane in this many of
+the interval's frames, in training and at inference alike."""
 STORED_SIZE = 80
 STORED_SIDE_FACTOR = SIDE_FACTOR * STORED_SIZE / CLIP_SIZE
 """Training crops: the inference window is their centre ``CLIP_SIZE`` pixels."""

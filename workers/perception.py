@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 from backend.domain.events import CranePosition
 from backend.domain.site import Site
 from workers.detections import Detections
-from workers.localization import CraneLocalizer, FloorModel
+from workers.localization import CraneLocalizer, FloorModel, StepAssignment
 from workers.pose import OnnxPoseEstimator, PoseEstimator, PoseEstimatorConfig
 from workers.tracking import SortTracker, Track
 
@@ -52,6 +52,9 @@ class PerceptionStep:
     detections: dict[str, Detections]
     tracks: dict[str, list[Track]]
     positions: list[CranePosition]
+    assignment: StepAssignment | None = None
+    """Which camera tracks the localizer gave each crane this step (``workers.pipeline`` cuts
+    the crane's crops from their boxes)."""
 
 
 TRACKING_CONF = 0.5
@@ -99,4 +102,5 @@ class FrontEnd:
         self.seconds.localization += done - located
         self.seconds.steps += 1
         self.seconds.frames += len(ids)
-        return PerceptionStep(time_, detections, tracks, positions)
+        assignment = self.localizer.last_assignment
+        return PerceptionStep(time_, detections, tracks, positions, assignment)

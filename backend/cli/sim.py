@@ -3,6 +3,8 @@
     forgetrace sim generate --scenario NAME|FILE --seed N [--duration D] --out DIR [--force]
     forgetrace sim preview DIR [--count N]
     forgetrace sim localize DIR [--model FILE] [--floor-model M] [--json]
+    forgetrace sim evaluate DIR [--model FILE] [--activity-model FILE] [--streaming] [--json]
+                                [--out FACTS.jsonl]
 
 ``generate`` writes a run folder (``sim.generate``): ``DIR/site.yaml`` (the calibrated site),
 ``DIR/cameras/<id>.mp4``, ``DIR/truth/`` (events, facts and everything else the truth needs)
@@ -10,6 +12,19 @@ and ``DIR/run.json``. D is ``2h``, ``90m``, ``45s`` or plain seconds; without it
 scenario's own length. It refuses a DIR that is not empty unless ``--force`` (which removes a
 previous run's files there, and nothing else). ``preview`` writes a contact sheet per camera
 (``DIR/preview/<id>.png``, ground truth drawn over the frames) and prints their paths.
+
+``evaluate`` runs the real pipeline (``workers.pipeline.SitePipeline``: pose, tracking,
+localization, proposals, clips, the activity classifier) over DIR's camera videos as fast as the
+machine allows, embedded (facts collected in memory). It registers the workpieces as an MES feed
+would (every fact of ``DIR/truth/facts.jsonl`` that perception does not produce: registrations,
+dispatches; never the true ``ActivityObserved``), folds those and the detected primitives through
+the real FSM, and prints ``forgetrace evaluate``'s report against ``DIR/truth/events.jsonl``,
+plus ``throughput`` (the real-time factor: shop seconds over wall seconds), ``latency_breakdown``
+(the paper's Table 6 over the matched events), ``pipeline`` (counts) and ``events`` (detected
+and true events by type, Fails per 100 handling events). Latency is charged as if the videos
+were read at real pace: a fact counts as committed at the time of the frame whose step decided
+it plus the wall seconds that step had taken (``workers.pipeline.Decision``); that is its
+``recorded``, from which ``evaluate`` measures latency.
 
 Each sub-sub-command is one ``register_*`` function (its parser, with ``handler`` set to a
 function taking the parsed arguments and returning the exit code), listed in ``COMMANDS``:
@@ -275,11 +290,153 @@ def run_localize(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def register_evaluate(commands: Any) -> None:
+    from backend.domain.metrics import DEFAULT_TOLERANCES_S
+
+    parser = commands.add_parser(
+        "evaluate",
+        help="run the real pipeline over a generated run and score its events against the truth",
+        description=(
+            "Run pose, tracking, localization, activity proposals and the activity classifier "
+            "over DIR's videos (embedded, as fast as possible), register the workpieces from "
+            "DIR/truth/facts.jsonl as an MES feed would, fold everything through the FSM and "
+            "print the evaluate report against DIR/truth/events.jsonl, with the real-time "
+            "factor and the latency as if the videos were read at real pace."
+        ),
+    )
+    parser.add_argument("run", type=Path, metavar="DIR", help="a folder sim generate wrote")
+    parser.add_argument(
+        "--model",
+        type=Path,
+        default=Path("models/pose.onnx"),
+        metavar="FILE",
+        help="the ONNX pose model (default models/pose.onnx)",
+    )
+    parser.add_argument(
+        "--activity-model",
+        type=Path,
+        default=Path("models/activity.onnx"),
+        metavar="FILE",
+        help="the ONNX activity classifier (default models/activity.onnx)",
+    )
+    parser.add_argument(
+        "--streaming",
+        action="store_true",
+        help="streaming recognition: classify open proposals and emit once confident and stable",
+    )
+    parser.add_argument(
+        "--stream-min-fixes",
+        type=positive_int,
+        default=8,
+        metavar="N",
+        help="streaming: classify an open proposal from N fixes on (default 8)",
+    )
+    parser.add_argument(
+        "--stream-every",
+        type=positive_int,
+        default=2,
+        metavar="K",
+        help="streaming: every K fixes (default 2)",
+    )
+    parser.add_argument(
+        "--stream-threshold",
+        type=float,
+        default=0.9,
+        metavar="P",
+        help="streaming: the fused probability a decision needs (default 0.9)",
+    )
+    parser.add_argument(
+        "--stream-agree",
+        type=positive_int,
+        default=2,
+        metavar="M",
+        help="streaming: consecutive checks that must agree (default 2)",
+    )
+    parser.add_argument(
+        "--threads",
+        type=positive_int,
+        default=1,
+        metavar="N",
+        help="ONNX Runtime threads per model (default 1)",
+    )
+    parser.add_argument(
+        "--tolerances",
+        type=_tolerances_argument,
+        default=DEFAULT_TOLERANCES_S,
+        metavar="S,S,...",
+        help="time tolerances in seconds, comma-separated (default: 0 to 60 in steps of 1)",
+    )
+    parser.add_argument("--json", action="store_true", help="print the report as JSON")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        metavar="FACTS.jsonl",
+        help="also write the facts folded (MES registrations and detected primitives, with "
+        "'recorded' at their decision instant) as JSONL, for forgetrace replay",
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    parser.set_defaults(handler=run_evaluate)
+
+
+def _tolerances_argument(text: str) -> tuple[float, ...]:
+    from backend.cli.evaluate import parse_tolerances
+
+    return parse_tolerances(text)
+
+
+def run_evaluate(args: argparse.Namespace) -> int:
+    import json
+
+    from backend.cli.common import UsageError
+    from backend.cli.sim_evaluate import EvaluateRunError, evaluate_run
+    from workers.pipeline import StreamingSettings
+
+    streaming = None
+    if args.streaming:
+        try:
+            streaming = StreamingSettings(
+                min_fixes=args.stream_min_fixes,
+                every_fixes=args.stream_every,
+                threshold=args.stream_threshold,
+                agreeing_checks=args.stream_agree,
+            )
+        except ValueError as exc:
+            return fail(f"--stream-*: {exc}")
+    try:
+        result = evaluate_run(
+            args.run,
+            pose_model=args.model,
+            activity_model=args.activity_model,
+            streaming=streaming,
+            tolerances_s=args.tolerances,
+            threads=args.threads,
+            progress=None if args.quiet else _step_printer(),
+        )
+    except (EvaluateRunError, UsageError) as exc:
+        return fail(str(exc))
+    if args.out is not None:
+        try:
+            result.write_facts(args.out)
+        except OSError as exc:
+            return fail(f"--out {args.out}: cannot write: {exc.strerror or exc}")
+    print(json.dumps(result.to_json()) if args.json else result.table())
+    return EXIT_OK
+
+
+def _step_printer() -> Callable[[int, float], None]:
+    def show(steps: int, shop_s: float) -> None:
+        if steps % 600 == 0:
+            print(f"sim evaluate: {shop_s / 60:.0f} min of shop time", file=sys.stderr, flush=True)
+
+    return show
+
+
 COMMANDS: tuple[Callable[[Any], None], ...] = (
     register_generate,
     register_preview,
     register_export,
     register_localize,
+    register_evaluate,
 )
 """Every ``forgetrace sim`` sub-command, in the order ``--help`` lists them."""
 

@@ -1,0 +1,362 @@
+"""The engine of ``forgetrace sim evaluate DIR``: the real pipeline over a run, scored (issue 5).
+
+``evaluate_run(run_dir, ...)`` reads a run that ``forgetrace sim generate`` wrote the way the
+product reads files (``workers.file_sources.VideoFileSource`` timed by each video's frame log,
+``workers.synchroniser.Synchroniser`` handing out one instant a period, a dropped frame left
+out), steps ``workers.pipeline.SitePipeline`` over every instant as fast as the machine allows,
+and closes the proposals still open at the end. The workpieces come in as an MES feed would
+send them: every fact of ``truth/facts.jsonl`` that perception does not produce (registrations,
+dispatches), never its true ``ActivityObserved``. Those and the detected primitives are folded
+by the real FSM (``backend.domain.projection.fold``) and the derived events scored by
+``backend.domain.metrics.evaluate`` against ``truth/events.jsonl``: the report of
+``forgetrace evaluate``, to which this adds
+
+- ``throughput``: shop seconds over the wall seconds of the whole loop (decoding included), and
+  the seconds per stage;
+- ``latency_breakdown``: the paper's Table 6 over the matched events: the wait for the proposal
+  to close (the closing frame's time minus the true instant), the perception of that frame,
+  clip generation, classification, and the FSM update (the fold's mean seconds per fact);
+- ``pipeline``: telemetry, proposals, classifications, facts, rejected facts;
+- ``events``: detected and true derived events by type, and Fails per 100 true handling events.
+
+Latency: each detected fact's ``recorded`` is its ``Decision.decided_at``: the time of the frame
+whose step decided it plus the wall seconds that step took up to the decision, which is when it
+would have been committed had the videos been read at real pace (with a real-time factor above
+1 every step ends before the next frame arrives).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from backend.cli.common import read_jsonl
+from backend.cli.evaluate import TABLE_TOLERANCES_S, format_report
+from backend.domain.events import (
+    ActivityObserved,
+    DerivedEvent,
+    Fact,
+    parse_derived,
+    parse_fact,
+)
+from backend.domain.metrics import (
+    DEFAULT_TOLERANCES_S,
+    EntityKind,
+    EvaluationReport,
+    evaluate,
+    matched_pairs,
+    quantile,
+)
+from backend.domain.projection import canonical_order, fold
+from backend.domain.site import Site, SiteError
+from backend.domain.timestamps import to_ms
+from workers.activity import ActivityModelError, OnnxActivityClassifier
+from workers.pipeline import (
+    ActivityClassifier,
+    Decision,
+    PipelineCounts,
+    PipelineSeconds,
+    SitePipeline,
+    StreamingSettings,
+)
+from workers.pose import PoseEstimator, PoseModelError
+from workers.sinks import CollectingSink
+from workers.sources import SourceError
+
+PERCEIVED = frozenset({"ActivityObserved", "CranePosition"})
+"""Fact types perception produces: never taken from the truth."""
+
+
+class EvaluateRunError(RuntimeError):
+    """A run folder, model or file that cannot be evaluated; the message names it."""
+
+
+@dataclass(frozen=True)
+class LatencyRow:
+    """One matched detection's latency, split as the paper's Table 6 (seconds)."""
+
+    proposal_wait_s: float
+    perception_s: float
+    clip_s: float
+    classification_s: float
+    end_to_end_s: float
+
+
+@dataclass
+class RunEvaluation:
+    run: str
+    report: EvaluationReport
+    truth: list[DerivedEvent]
+    derived: list[DerivedEvent]
+    facts: list[Fact]
+    """Every fact folded, in canonical order (MES facts and detected primitives)."""
+    decisions: list[tuple[ActivityObserved, Decision]]
+    rejected: int
+    latency_rows: list[LatencyRow]
+    fsm_s_per_fact: float
+    seconds: PipelineSeconds
+    counts: PipelineCounts
+    wall_s: float
+    shop_s: float
+    streaming: bool
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.shop_s / self.wall_s if self.wall_s > 0 else math.inf
+
+    def to_json(self) -> dict[str, Any]:
+        out = self.report.to_json()
+        out["throughput"] = {
+            "realtime_factor": round(self.realtime_factor, 3),
+            "shop_s": round(self.shop_s, 3),
+            "wall_s": round(self.wall_s, 3),
+            "stage_s": self.seconds.to_json(),
+        }
+        out["latency_breakdown"] = self._breakdown()
+        out["pipeline"] = {
+            "streaming": self.streaming,
+            **self.counts.to_json(),
+            "rejected_facts": self.rejected,
+        }
+        detected = Counter(e.type for e in self.derived)
+        truth = Counter(e.type for e in self.truth)
+        handling = truth["Grasp"] + truth["Release"]
+        out["events"] = {
+            "detected": dict(sorted(detected.items())),
+            "truth": dict(sorted(truth.items())),
+            "fails_per_100_handling": round(100 * detected["Fail"] / handling, 3)
+            if handling
+            else None,
+        }
+        return out
+
+    def _breakdown(self) -> dict[str, Any] | None:
+        rows = self.latency_rows
+        if not rows:
+            return None
+
+        def stage(values: Sequence[float]) -> dict[str, float]:
+            return {
+                "mean_s": round(math.fsum(values) / len(values), 3),
+                "median_s": round(quantile(values, 0.5), 3),
+            }
+
+        end_to_end = [r.end_to_end_s for r in rows]
+        return {
+            "count": len(rows),
+            "activity_proposal": stage([r.proposal_wait_s for r in rows]),
+            "perception": stage([r.perception_s for r in rows]),
+            "clip_generation": stage([r.clip_s for r in rows]),
+            "activity_classification": stage([r.classification_s for r in rows]),
+            "fsm_update": {"mean_s": round(self.fsm_s_per_fact, 6)},
+            "end_to_end": {**stage(end_to_end), "p95_s": round(quantile(end_to_end, 0.95), 3)},
+        }
+
+    def table(self) -> str:
+        lines = [f"Run {self.run}: the pipeline's events against the truth", ""]
+        tolerances = tuple(p.tolerance_s for p in self.report.crane)
+        default = tolerances == DEFAULT_TOLERANCES_S
+        lines.append(format_report(self.report, TABLE_TOLERANCES_S if default else None))
+        data = self.to_json()
+        breakdown = data["latency_breakdown"]
+        if breakdown is not None:
+            lines.append(f"Latency breakdown (Table 6, mean s over {breakdown['count']} events):")
+            for name in (
+                "activity_proposal",
+                "perception",
+                "clip_generation",
+                "activity_classification",
+                "fsm_update",
+                "end_to_end",
+            ):
+                lines.append(f"  {name:<24} {breakdown[name]['mean_s']:>9.3f}")
+        counts = data["pipeline"]
+        events = data["events"]
+        lines.append(
+            f"Pipeline{' (streaming)' if self.streaming else ''}: {counts['positions']} "
+            f"positions, {counts['proposals']} proposals, {counts['classified']} classified, "
+            f"{counts['facts']} facts ({counts['streamed']} streamed), "
+            f"{counts['rejected_facts']} rejected by the FSM"
+        )
+        lines.append(f"Events detected: {events['detected']}; truth: {events['truth']}")
+        if events["fails_per_100_handling"] is not None:
+            lines.append(f"Fails per 100 handling events: {events['fails_per_100_handling']:.1f}")
+        lines.append(
+            f"Throughput: {self.shop_s:.0f} s of shop time in {self.wall_s:.1f} s "
+            f"({self.realtime_factor:.1f}x real time)"
+        )
+        return "\n".join(lines)
+
+    def write_facts(self, path: Path) -> None:
+        with path.open("w", encoding="utf-8") as out:
+            for fact in self.facts:
+                out.write(fact.to_json_line() + "\n")
+
+
+def _require(path: Path, what: str) -> Path:
+    if not path.is_file():
+        raise EvaluateRunError(f"{path}: no such file ({what})")
+    return path
+
+
+def mes_facts(path: Path) -> list[Fact]:
+    """The facts of ``truth/facts.jsonl`` an MES feed or an operator would send (not perceived),
+    without ``recorded`` (they are not what latency is measured on)."""
+    return [
+        fact.model_copy(update={"recorded": None})
+        for _, fact in read_jsonl(path, parse_fact)
+        if fact.type not in PERCEIVED
+    ]
+
+
+def evaluate_run(
+    run_dir: Path,
+    *,
+    pose_model: Path = Path("models/pose.onnx"),
+    activity_model: Path = Path("models/activity.onnx"),
+    streaming: StreamingSettings | None = None,
+    tolerances_s: Iterable[float] = DEFAULT_TOLERANCES_S,
+    threads: int = 1,
+    estimator: PoseEstimator | None = None,
+    classifier: ActivityClassifier | None = None,
+    progress: Callable[[int, float], None] | None = None,
+) -> RunEvaluation:
+    """Run the pipeline over ``run_dir`` and score it (module docstring). ``estimator`` and
+    ``classifier`` replace the models named by path (tests)."""
+    from backend.sites import load_site
+    from workers.perception import FrontEnd, pipeline_estimator
+
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise EvaluateRunError(f"{run_dir}: no such run folder (write one with sim generate)")
+    site_path = _require(run_dir / "site.yaml", "the run's calibrated site")
+    truth_path = _require(run_dir / "truth" / "events.jsonl", "the true derived events")
+    facts_path = _require(run_dir / "truth" / "facts.jsonl", "the run's recorded facts")
+    videos = sorted((run_dir / "cameras").glob("*.mp4"))
+    if not videos:
+        raise EvaluateRunError(f"{run_dir / 'cameras'}: no camera videos (*.mp4)")
+    try:
+        site = load_site(site_path)
+    except SiteError as exc:
+        raise EvaluateRunError(str(exc)) from exc
+    truth = [event for _, event in read_jsonl(truth_path, parse_derived)]
+    registered = mes_facts(facts_path)
+    try:
+        estimator = estimator or pipeline_estimator(pose_model, threads)
+        classifier = classifier or OnnxActivityClassifier(activity_model, threads)
+    except (PoseModelError, ActivityModelError) as exc:
+        raise EvaluateRunError(str(exc)) from exc
+
+    sink = CollectingSink()
+    pipeline = SitePipeline(site, FrontEnd(site, estimator), classifier, sink, streaming)
+    seconds, steps = _replay(run_dir, site, videos, pipeline, progress)
+    shop_s = steps / site.cameras[0].fps
+
+    detected = [fact.model_copy(update={"recorded": d.decided_at}) for fact, d in sink.facts]
+    facts = canonical_order([*registered, *detected])
+    began = time.perf_counter()
+    folded = fold(facts, site)
+    fsm_s = (time.perf_counter() - began) / max(1, len(facts))
+    tolerances = tuple(tolerances_s)
+    report = evaluate(truth, folded.derived, tolerances)
+    rows = latency_rows(truth, folded.derived, sink.facts, max(tolerances))
+    return RunEvaluation(
+        run=run_dir.name,
+        report=report,
+        truth=truth,
+        derived=folded.derived,
+        facts=facts,
+        decisions=sink.facts,
+        rejected=len(folded.rejections),
+        latency_rows=rows,
+        fsm_s_per_fact=fsm_s,
+        seconds=pipeline.seconds,
+        counts=pipeline.counts,
+        wall_s=seconds,
+        shop_s=shop_s,
+        streaming=streaming is not None,
+    )
+
+
+def _replay(
+    run_dir: Path,
+    site: Site,
+    videos: Sequence[Path],
+    pipeline: SitePipeline,
+    progress: Callable[[int, float], None] | None,
+) -> tuple[float, int]:
+    """Every instant of the videos through the pipeline; (wall seconds, steps)."""
+    from workers.file_sources import VideoFileSource
+    from workers.synchroniser import Synchroniser
+
+    known = {c.id for c in site.cameras}
+    strangers = sorted(v.stem for v in videos if v.stem not in known)
+    if strangers:
+        raise EvaluateRunError(
+            f"{run_dir / 'cameras'}: camera(s) {', '.join(strangers)} are not in its site.yaml"
+        )
+    sources: list[VideoFileSource] = []
+    try:
+        for video in videos:
+            sources.append(VideoFileSource.from_twin(video.stem, video))
+        period_s = 1.0 / site.cameras[0].fps
+        instants = iter(Synchroniser.replay(sources, realtime=False, period_s=period_s))
+        began, steps = time.perf_counter(), 0
+        while True:
+            mark = time.perf_counter()
+            instant = next(instants, None)
+            decode_s = time.perf_counter() - mark
+            if instant is None:
+                break
+            pipeline.step(instant.time, instant.frames, decode_s=decode_s)
+            steps += 1
+            if progress is not None:
+                progress(steps, steps * period_s)
+        pipeline.finish()
+        return time.perf_counter() - began, steps
+    except SourceError as exc:
+        raise EvaluateRunError(str(exc)) from exc
+    finally:
+        for source in sources:
+            source.close()
+
+
+def latency_rows(
+    truth: Sequence[DerivedEvent],
+    derived: Sequence[DerivedEvent],
+    decisions: Iterable[tuple[ActivityObserved, Decision]],
+    tolerance_s: float,
+) -> list[LatencyRow]:
+    """Table 6's split for each detection matched (as ``detection_latency`` pairs them) that a
+    detected primitive derived."""
+    decision_of = {(fact.crane, to_ms(fact.time)): d for fact, d in decisions}
+    truth_of: dict[int, int] = {}
+    kinds: tuple[EntityKind, ...] = ("workpiece", "crane")  # crane last: its pairing wins
+    for kind in kinds:
+        for i, j in matched_pairs(truth, derived, kind, tolerance_s):
+            truth_of[j] = i
+    rows = []
+    for j in sorted(truth_of):
+        event = derived[j]
+        key = (event.crane or "", to_ms(event.time))
+        decision = decision_of.get(key)
+        if decision is None:
+            continue
+        true_ms = to_ms(truth[truth_of[j]].time)
+        rows.append(
+            LatencyRow(
+                proposal_wait_s=(to_ms(decision.closed_at) - true_ms) / 1000,
+                perception_s=max(
+                    0.0, decision.processing_s - decision.clip_s - decision.classification_s
+                ),
+                clip_s=decision.clip_s,
+                classification_s=decision.classification_s,
+                end_to_end_s=(to_ms(decision.decided_at) - true_ms) / 1000,
+            )
+        )
+    return rows

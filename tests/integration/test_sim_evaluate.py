@@ -1,0 +1,210 @@
+"""``forgetrace sim evaluate DIR``: the real pipeline over a short twin run, scored (issue 5).
+
+A 90 s ``demo`` run (seed 3: both cranes stand still for a while, one moves on) is generated
+with its calibrated site; the shipped pose model runs on it. The activity classifier is a tiny
+untrained network exported the way training exports one, with its output biased to ``grasp``:
+accuracy is not the question here (the model card's is), only that proposals become clips,
+clips become well-formed facts with deterministic ids, the MES facts come from the truth file
+and perception's never do, the report has the contract's shape plus throughput and latency, and
+bad input is refused naming the file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+
+from backend.cli.main import main
+from backend.cli.sim_evaluate import latency_rows
+from backend.domain.events import ActivityObserved, DerivedEvent, keyed_event_id, parse_fact
+from backend.sites import load_site
+from sim.generate import generate
+from sim.scenario import load_scenario
+from training.activity_model import ActivityNet, ActivityNetConfig
+from training.activity_train import export_activity_onnx
+from workers.pipeline import Decision
+
+POSE_MODEL = Path(__file__).resolve().parents[2] / "models" / "pose.onnx"
+SEED = 3
+DURATION_S = 90.0
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    run = tmp_path_factory.mktemp("twin") / f"demo-{SEED}"
+    generate(load_scenario("demo"), SEED, DURATION_S, run, workers=1)
+    return run
+
+
+@pytest.fixture(scope="module")
+def grasping_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny classifier that calls every clip a grasp (fused probability about 0.91)."""
+    torch.manual_seed(0)
+    net = ActivityNet(ActivityNetConfig(variant="plain", widths=(8, 8, 8, 8), stem=8)).eval()
+    with torch.no_grad():
+        net.classify.weight.zero_()
+        net.classify.bias.copy_(torch.tensor([3.0, 0.0, 0.0]))
+    path = tmp_path_factory.mktemp("models") / "activity.onnx"
+    export_activity_onnx(net, path)
+    return path
+
+
+def evaluate_json(argv: list[str], capsys: pytest.CaptureFixture[str]) -> dict[str, Any]:
+    assert main(argv) == 0, capsys.readouterr().err
+    report: dict[str, Any] = json.loads(capsys.readouterr().out)
+    return report
+
+
+@pytest.fixture(scope="module")
+def closing(
+    run_dir: Path, grasping_model: Path, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[dict[str, Any], Path]:
+    out = tmp_path_factory.mktemp("out") / "facts.jsonl"
+    argv = ["sim", "evaluate", str(run_dir), "--model", str(POSE_MODEL)]
+    argv += ["--activity-model", str(grasping_model), "--json", "--quiet", "--out", str(out)]
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert main(argv) == 0
+    report: dict[str, Any] = json.loads(printed.getvalue())
+    return report, out
+
+
+def test_the_report_has_the_evaluate_contract_and_throughput(
+    closing: tuple[dict[str, Any], Path],
+) -> None:
+    report, _ = closing
+    assert {"eda", "localization", "latency", "throughput", "latency_breakdown"} <= set(report)
+    for kind in ("crane", "workpiece"):
+        curve = report["eda"][kind]
+        assert [p["tolerance_s"] for p in curve] == list(range(61))
+        assert all(0.0 <= p["eda"] <= 1.0 for p in curve)
+    assert set(report["localization"]) == {"count", "mean_mm", "std_mm", "share_under_800mm"}
+    throughput = report["throughput"]
+    assert throughput["realtime_factor"] > 0
+    assert throughput["shop_s"] == DURATION_S
+    assert throughput["stage_s"]["steps"] == DURATION_S
+    assert throughput["stage_s"]["pose"] > 0
+
+
+def test_the_pipeline_produced_telemetry_proposals_and_facts(
+    closing: tuple[dict[str, Any], Path],
+) -> None:
+    report, _ = closing
+    counts = report["pipeline"]
+    assert counts["streaming"] is False
+    assert counts["positions"] > 60
+    assert counts["proposals"] >= 1
+    assert counts["classified"] >= 1
+    assert counts["facts"] == counts["classified"]  # every clip is called a grasp
+    assert counts["streamed"] == 0
+
+
+def test_the_folded_facts_are_mes_registrations_and_well_formed_detected_primitives(
+    closing: tuple[dict[str, Any], Path], run_dir: Path
+) -> None:
+    report, out = closing
+    facts = [parse_fact(json.loads(line)) for line in out.read_text().splitlines()]
+    site = load_site(run_dir / "site.yaml")
+    true_lines = (run_dir / "truth" / "facts.jsonl").read_text().splitlines()
+    true_facts = [parse_fact(json.loads(line)) for line in true_lines]
+    registered = [f for f in true_facts if f.type == "WorkpieceRegistered"]
+    assert [f for f in facts if f.type == "WorkpieceRegistered"] == registered
+    observed = [f for f in facts if isinstance(f, ActivityObserved)]
+    assert len(observed) == report["pipeline"]["facts"]
+    assert len({f.event_id for f in observed}) == len(observed)
+    true_observed = {f.event_id for f in true_facts if f.type == "ActivityObserved"}
+    assert not true_observed & {f.event_id for f in observed}
+    for fact in observed:
+        assert fact.id == keyed_event_id(site.name, fact.crane, "ActivityObserved", fact.time)
+        assert fact.crane in site.crane_ids
+        assert fact.activity == "grasp"
+        assert fact.confidence is not None
+        assert fact.confidence > 0.9
+        assert fact.recorded is not None
+        assert fact.recorded >= fact.time
+    assert [f.time for f in facts] == sorted(f.time for f in facts)
+    events = report["events"]
+    assert events["detected"]["Incoming"] == events["truth"]["Incoming"] == len(registered)
+
+
+def test_the_written_facts_replay(
+    closing: tuple[dict[str, Any], Path], run_dir: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    _, out = closing
+    assert main(["replay", str(out), "--site", str(run_dir / "site.yaml")]) == 0
+    state = json.loads(capsys.readouterr().out)
+    assert set(state["workpieces"]) == {"WP1", "WP2", "WP3"}
+
+
+def test_streaming_emits_no_fact_twice(
+    run_dir: Path, grasping_model: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["sim", "evaluate", str(run_dir), "--model", str(POSE_MODEL), "--quiet", "--json"]
+    argv += ["--activity-model", str(grasping_model), "--streaming", "--stream-min-fixes", "4"]
+    report = evaluate_json(argv, capsys)
+    counts = report["pipeline"]
+    assert counts["streaming"] is True
+    assert counts["streaming_checks"] >= 1
+    assert counts["streamed"] >= 1
+    assert counts["facts"] <= counts["proposals"]
+
+
+def test_missing_inputs_are_refused_naming_the_file(
+    run_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    missing = tmp_path / "nowhere"
+    assert main(["sim", "evaluate", str(missing)]) == 2
+    assert f"{missing}: no such run folder" in capsys.readouterr().err
+
+    model = tmp_path / "absent-activity.onnx"
+    argv = ["sim", "evaluate", str(run_dir), "--model", str(POSE_MODEL)]
+    assert main([*argv, "--activity-model", str(model)]) == 2
+    assert str(model) in capsys.readouterr().err
+
+    pose = tmp_path / "absent-pose.onnx"
+    assert main(["sim", "evaluate", str(run_dir), "--model", str(pose)]) == 2
+    assert str(pose) in capsys.readouterr().err
+
+    (tmp_path / "cameras").mkdir()
+    assert main(["sim", "evaluate", str(tmp_path)]) == 2
+    assert str(tmp_path / "site.yaml") in capsys.readouterr().err
+
+
+def test_latency_is_split_into_the_wait_for_the_proposal_and_the_processing() -> None:
+    start = datetime(2024, 10, 1, 6, 0, tzinfo=UTC)
+
+    def at(s: float) -> datetime:
+        return start + timedelta(seconds=s)
+
+    truth = [DerivedEvent(type="Grasp", time=at(10), crane="crane-1", workpiece="WP1")]
+    derived = [
+        DerivedEvent(type="Grasp", time=at(12), crane="crane-1", workpiece="WP1"),
+        DerivedEvent(type="Grasp", time=at(14), crane="crane-2", workpiece="WP2"),
+    ]
+    fact = ActivityObserved(time=at(12), crane="crane-1", activity="grasp", x=0, y=0, z=0)
+    decision = Decision(
+        crane="crane-1",
+        start=at(5),
+        end=at(29),
+        cameras=("c1",),
+        activity="grasp",
+        confidence=0.9,
+        closed_at=at(30),
+        processing_s=0.5,
+        clip_s=0.1,
+        classification_s=0.05,
+        streaming=False,
+    )
+    [row] = latency_rows(truth, derived, [(fact, decision)], 33.0)
+    assert row.proposal_wait_s == pytest.approx(20.0)
+    assert row.perception_s == pytest.approx(0.35)
+    assert (row.clip_s, row.classification_s) == (0.1, 0.05)
+    assert row.end_to_end_s == pytest.approx(20.5)
+    assert latency_rows(truth, derived, [(fact, decision)], 1.0) == []

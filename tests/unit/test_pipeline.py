@@ -1,0 +1,412 @@
+"""The site pipeline (``workers.pipeline``): crops per crane and camera, proposals, clips, facts.
+
+The front end is replaced by a script of hand-built perception steps (tracks, detections, the
+localizer's assignment, positions) and the classifier by a fake that records the clips it is
+given, so each test says exactly which crops a proposal's clip must hold, when the fact is
+decided and what it says. The front end's own routing is tested in ``test_perception``; one
+test here checks that the step it returns carries the localizer's assignment.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from datetime import datetime, timedelta
+from typing import Any
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from backend.domain.events import ActivityObserved, CranePosition, Fact, keyed_event_id
+from backend.sites import default_site
+from sim.examples import START
+from workers.activity import LABELS, ActivityDecision, representative_time
+from workers.clips import CLIP_FRAMES, CLIP_SIZE, SIDE_FACTOR, crop, crop_window, sample_positions
+from workers.detections import CRANE, Detections
+from workers.localization import Observation, StepAssignment
+from workers.perception import FrontEnd, PerceptionStep, StageSeconds
+from workers.pipeline import (
+    Crop,
+    CropBuffer,
+    Decision,
+    SitePipeline,
+    StreamingSettings,
+    crane_crops,
+    matched_box,
+    view_clips,
+)
+from workers.sinks import CollectingSink, EmitterSink, StoreSink
+from workers.tracking import Track
+
+SITE = default_site()
+CRANE_ID = "crane-1"
+HEIGHT, WIDTH = 240, 320
+Box = tuple[float, float, float, float]
+
+
+def at(k: int) -> datetime:
+    return START + timedelta(seconds=k)
+
+
+def image(camera: str, k: int) -> NDArray[np.uint8]:
+    """A frame that differs per camera and per instant, so a crop names its frame."""
+    rng = np.random.default_rng([ord(camera[-1]), k])
+    return rng.integers(0, 256, (HEIGHT, WIDTH, 3), dtype=np.uint8)
+
+
+def box_of(camera: str, k: int) -> Box:
+    """Where the camera's detector boxes the crane at instant k (moving a pixel a step)."""
+    x = 40.0 + 10 * ord(camera[-1]) % 100 + k
+    return (x, 60.0, x + 30.0, 100.0)
+
+
+@dataclass(frozen=True)
+class Instant:
+    position: CranePosition | None
+    cameras: tuple[str, ...]
+    """The cameras whose track the localizer gave the crane."""
+
+
+def stop_and_go(
+    stop: range = range(5, 15), end: int = 20, seen_by: Mapping[str, set[int]] | None = None
+) -> list[Instant]:
+    """crane-1 moving 2 m a step, standing still over ``stop`` (10 mm of jitter; hoist down
+    to the floor for two steps in the middle), then moving again. c1 and c3 see it throughout,
+    c2 only where ``seen_by`` says (default: two instants of the stop)."""
+    seen_by = seen_by or {"c1": set(range(end)), "c2": {7, 8}, "c3": set(range(end))}
+    instants = []
+    middle = stop.start + len(stop) // 2
+    for k in range(end):
+        if k < stop.start:
+            x, z = 10_000.0 + 2_000 * k, 3_000.0
+        elif k in stop:
+            x = 10_000.0 + 2_000 * stop.start + 10 * (k % 2)
+            z = 0.0 if k in (middle - 1, middle) else 3_000.0
+        else:
+            x, z = 10_000.0 + 2_000 * (stop.start + k - stop.stop + 1), 3_000.0
+        cameras = tuple(c for c in ("c1", "c2", "c3") if k in seen_by[c])
+        position = CranePosition(
+            time=at(k),
+            crane=CRANE_ID,
+            x=x,
+            y=8_000.0 + 5 * (k % 3),
+            z=z,
+            cameras=cameras,
+            quality="multi_view",
+        )
+        instants.append(Instant(position, cameras))
+    return instants
+
+
+class ScriptedFront:
+    """A front end that plays a script: each step's tracks, detections and assignment.
+
+    Each track's filter box is 8 px off its detection's box, so a crop cut from the filter's
+    box instead of the detection's shows."""
+
+    def __init__(self, script: Sequence[Instant]) -> None:
+        self.script = {i.position.time: i for i in script if i.position is not None}
+        self.seconds = StageSeconds()
+
+    def step(self, time_: datetime, frames: Mapping[str, NDArray[np.uint8]]) -> PerceptionStep:
+        instant = self.script.get(time_)
+        k = round((time_ - START).total_seconds())
+        tracks: dict[str, list[Track]] = {}
+        detections: dict[str, Detections] = {}
+        observations: list[Observation] = []
+        for camera in frames:
+            if instant is None or camera not in instant.cameras:
+                tracks[camera], detections[camera] = [], Detections.empty()
+                continue
+            box = np.array(box_of(camera, k))
+            keypoints = np.array(
+                [[box[0] + 15, box[3], 1.0], [box[0], box[3], 1.0], [box[2], box[3], 1.0]]
+            )
+            detections[camera] = Detections(
+                np.array([CRANE]), box[None], np.array([0.9]), keypoints[None]
+            )
+            tracks[camera] = [Track(7, CRANE, box + 8.0, keypoints, 0.9, 5, 5, 0, True)]
+            observations.append(Observation(camera, 7, (float(box[0] + 15), float(box[3]))))
+        assignment = StepAssignment({CRANE_ID: tuple(observations)}, (), False)
+        positions = [] if instant is None or instant.position is None else [instant.position]
+        self.seconds.steps += 1
+        return PerceptionStep(time_, detections, tracks, positions, assignment)
+
+
+@dataclass
+class FakeClassifier:
+    """Always the same decision; records every call's view clips."""
+
+    activity: str = "grasp"
+    confidence: float = 0.95
+    calls: list[list[NDArray[np.uint8]]] = field(default_factory=list)
+
+    def classify(self, views: Sequence[NDArray[np.uint8]]) -> ActivityDecision:
+        self.calls.append(list(views))
+        rest = (1.0 - self.confidence) / 2
+        probabilities = {
+            label: self.confidence if label == self.activity else rest for label in LABELS
+        }
+        return ActivityDecision(
+            self.activity, self.confidence, probabilities, tuple(probabilities for _ in views)
+        )
+
+
+def run(
+    script: Sequence[Instant],
+    classifier: FakeClassifier | None = None,
+    streaming: StreamingSettings | None = None,
+    finish: bool = False,
+) -> tuple[SitePipeline, CollectingSink, FakeClassifier, list[Decision]]:
+    classifier = classifier or FakeClassifier()
+    sink = CollectingSink()
+    pipeline = SitePipeline(SITE, ScriptedFront(script), classifier, sink, streaming)
+    decided: list[Decision] = []
+    for k in range(len(script)):
+        frames = {c: image(c, k) for c in ("c1", "c2", "c3")}
+        decided.extend(pipeline.step(at(k), frames, decode_s=0.001).decisions)
+    if finish:
+        decided.extend(pipeline.finish())
+    return pipeline, sink, classifier, decided
+
+
+def expected_clip(camera: str, instants: Sequence[int]) -> NDArray[np.uint8]:
+    picked = [instants[int(p)] for p in sample_positions(len(instants), CLIP_FRAMES)]
+    return np.stack(
+        [
+            crop(image(camera, k), crop_window(box_of(camera, k), SIDE_FACTOR), CLIP_SIZE)
+            for k in picked
+        ]
+    )
+
+
+# --- a crane that stops for 10 s and moves on ----------------------------------------------
+
+
+def test_a_ten_second_stop_is_classified_once_from_the_clips_of_the_cameras_that_saw_it() -> None:
+    pipeline, sink, classifier, decided = run(stop_and_go())
+    assert len(classifier.calls) == 1
+    views = classifier.calls[0]
+    # c2 saw the crane in 2 of the 10 frames, under MIN_VIEW_FRAMES: only c1 and c3 (by id)
+    assert [v.shape for v in views] == [(CLIP_FRAMES, CLIP_SIZE, CLIP_SIZE, 3)] * 2
+    assert all(v.dtype == np.uint8 for v in views)
+    stop = list(range(5, 15))
+    np.testing.assert_array_equal(views[0], expected_clip("c1", stop))
+    np.testing.assert_array_equal(views[1], expected_clip("c3", stop))
+    assert [d.cameras for d in decided] == [("c1", "c3")]
+    assert pipeline.counts.proposals == 1
+    assert pipeline.counts.classified == 1
+    assert len(sink.telemetry) == 20
+
+
+def test_the_fact_is_at_t_act_at_the_fix_of_t_act_decided_when_the_crane_moved_on() -> None:
+    script = stop_and_go()
+    _, sink, _, decided = run(script)
+    [(fact, decision)] = sink.facts
+    fixes = [i.position for i in script[5:15] if i.position is not None]
+    t_act = representative_time(fixes)
+    assert t_act in (at(9), at(10))  # the hoist's two steps at the bottom
+    fix = next(f for f in fixes if f.time == t_act)
+    assert isinstance(fact, ActivityObserved)
+    assert (fact.time, fact.crane, fact.activity) == (t_act, CRANE_ID, "grasp")
+    assert (fact.x, fact.y, fact.z) == (fix.x, fix.y, fix.z)
+    assert fact.confidence == pytest.approx(0.95)
+    assert fact.id == keyed_event_id(SITE.name, CRANE_ID, "ActivityObserved", t_act)
+    assert decided == [decision]
+    assert (decision.start, decision.end) == (at(5), at(14))
+    assert decision.closed_at == at(15)  # the first fix that moved again
+    assert not decision.streaming
+    assert 0.001 <= decision.processing_s < 5.0  # the decoding charged to the step, and more
+    assert decision.decided_at == at(15) + timedelta(seconds=decision.processing_s)
+    assert decision.classification_s <= decision.processing_s
+
+
+def test_the_same_input_gives_the_same_facts_with_the_same_ids() -> None:
+    first = [f.to_json() for f, _ in run(stop_and_go())[1].facts]
+    second = [f.to_json() for f, _ in run(stop_and_go())[1].facts]
+    assert first == second
+    assert len(first) == 1
+
+
+def test_a_none_decision_emits_no_fact() -> None:
+    pipeline, sink, classifier, _ = run(stop_and_go(), FakeClassifier("none", 0.99))
+    assert len(classifier.calls) == 1
+    assert sink.facts == []
+    assert pipeline.counts.facts == 0
+
+
+def test_a_stop_no_camera_saw_in_four_frames_is_not_classified() -> None:
+    seen = {"c1": {5, 6, 7}, "c2": {8, 9, 10}, "c3": {11, 12}}
+    pipeline, sink, classifier, _ = run(stop_and_go(seen_by=seen))
+    assert classifier.calls == []
+    assert pipeline.counts.proposals == 1
+    assert pipeline.counts.unseen == 1
+    assert sink.facts == []
+
+
+def test_the_end_of_the_stream_closes_and_decides_the_open_stop() -> None:
+    script = stop_and_go(stop=range(5, 20), end=20)
+    pipeline, sink, _, _ = run(script)
+    assert sink.facts == []
+    late = pipeline.finish()
+    assert [d.closed_at for d in late] == [at(19)]
+    assert len(sink.facts) == 1
+    assert pipeline.finish() == []
+
+
+def test_telemetry_goes_to_the_sink_every_step() -> None:
+    script = stop_and_go()
+    _, sink, _, _ = run(script)
+    assert sink.telemetry == [i.position for i in script]
+
+
+# --- streaming recognition -----------------------------------------------------------------
+
+
+STREAMING = StreamingSettings(min_fixes=4, every_fixes=1, threshold=0.9, agreeing_checks=2)
+
+
+def test_streaming_emits_once_confident_and_stable_before_the_stop_ends_and_not_again() -> None:
+    pipeline, sink, classifier, decided = run(stop_and_go(), streaming=STREAMING)
+    [(fact, decision)] = sink.facts
+    assert decision.streaming
+    # checks at the 4th (t=8) and 5th (t=9) fix of the stop; the second agrees: emitted at t=9
+    assert decision.closed_at == at(9)
+    assert decision.closed_at < at(15)
+    assert (decision.start, decision.end) == (at(5), at(9))
+    assert at(5) <= fact.time <= at(9)
+    assert len(classifier.calls) == 2  # and not again when the stop closed
+    assert decided == [decision]
+    assert pipeline.counts.streamed == 1
+    assert pipeline.counts.proposals == 1
+
+
+def test_streaming_that_is_never_confident_leaves_the_decision_to_the_closed_stop() -> None:
+    classifier = FakeClassifier("grasp", 0.6)
+    pipeline, sink, _, _ = run(stop_and_go(), classifier, streaming=STREAMING)
+    [(_, decision)] = sink.facts
+    assert not decision.streaming
+    assert decision.closed_at == at(15)
+    assert pipeline.counts.streaming_checks == 7  # fixes 4 to 10 of the stop
+    assert len(classifier.calls) == 8
+
+
+def test_streaming_settings_refuse_nonsense() -> None:
+    with pytest.raises(ValueError, match="threshold"):
+        StreamingSettings(threshold=0.0)
+    with pytest.raises(ValueError, match="min_fixes"):
+        StreamingSettings(min_fixes=1)
+
+
+# --- the parts -----------------------------------------------------------------------------
+
+
+def test_the_crop_comes_from_the_matched_detection_box_not_the_filter_box() -> None:
+    box = np.array([10.0, 20.0, 40.0, 60.0])
+    keypoints = np.array([[25.0, 60.0, 1.0], [10.0, 60.0, 1.0], [40.0, 60.0, 1.0]])
+    other = Detections(
+        np.array([CRANE, CRANE]),
+        np.array([[100.0, 100.0, 120.0, 130.0], box]),
+        np.array([0.8, 0.9]),
+        np.stack([keypoints + np.array([90.0, 90.0, 0.0]), keypoints]),
+    )
+    track = Track(3, CRANE, box + 5.0, keypoints, 0.9, 4, 4, 0, True)
+    assert matched_box(track, other) == tuple(box)
+    assert matched_box(track, Detections.empty()) == tuple(box + 5.0)
+    assert matched_box(track, None) == tuple(box + 5.0)
+
+
+def test_crane_crops_cut_each_assigned_camera_and_skip_a_camera_without_a_frame() -> None:
+    front = ScriptedFront(stop_and_go())
+    frames = {c: image(c, 6) for c in ("c1", "c2", "c3")}
+    step = front.step(at(6), frames)
+    crops = crane_crops(step, {"c1": frames["c1"]})
+    assert list(crops) == [CRANE_ID]
+    assert list(crops[CRANE_ID]) == ["c1"]
+    expected = crop(frames["c1"], crop_window(box_of("c1", 6), SIDE_FACTOR), CLIP_SIZE)
+    np.testing.assert_array_equal(crops[CRANE_ID]["c1"], expected)
+    assert crane_crops(PerceptionStep(at(6), {}, {}, [], None), frames) == {}
+
+
+@pytest.mark.parametrize(
+    ("count", "clipped"), [(0, False), (3, False), (4, True), (10, True), (40, True)]
+)
+def test_view_clips_sample_evenly_and_need_four_frames(count: int, clipped: bool) -> None:
+    crops = [Crop(at(k), np.full((CLIP_SIZE, CLIP_SIZE, 3), k, np.uint8)) for k in range(count)]
+    clips = view_clips({"c1": crops} if crops else {})
+    assert ("c1" in clips) == clipped
+    if clipped:
+        first_pixels = clips["c1"][:, 0, 0, 0].tolist()
+        assert first_pixels == [int(p) for p in sample_positions(count, CLIP_FRAMES)]
+        assert (first_pixels[0], first_pixels[-1]) == (0, count - 1)
+
+
+def test_the_crop_buffer_is_bounded_and_forgets_before_an_instant() -> None:
+    buffer = CropBuffer(frames=3)
+    blank = np.zeros((2, 2, 3), np.uint8)
+    for k in range(5):
+        buffer.add(CRANE_ID, "c1", Crop(at(k), blank))
+    assert len(buffer) == 3
+    assert [c.time for c in buffer.between(CRANE_ID, at(0), at(9))["c1"]] == [at(2), at(3), at(4)]
+    buffer.forget_before(CRANE_ID, at(4))
+    assert len(buffer) == 1
+    assert buffer.between("crane-2", at(0), at(9)) == {}
+    with pytest.raises(ValueError, match="at least one frame"):
+        CropBuffer(frames=0)
+
+
+def test_the_front_ends_step_carries_the_localizers_assignment() -> None:
+    from tests.unit.test_perception import CAMERA_IDS, SITE_AS_SHOWN, GroundTruthPose, frame
+
+    front = FrontEnd(SITE_AS_SHOWN, GroundTruthPose())
+    for k in range(4):
+        step = front.step(at(k), {c: frame(c) for c in CAMERA_IDS})
+    assert step.assignment is front.localizer.last_assignment
+    assert step.assignment is not None
+    crops = crane_crops(step, {c: frame(c) for c in CAMERA_IDS})
+    placed = {p.crane for p in step.positions if p.quality != "predicted"}
+    assert set(crops) == placed
+    for crane, by_camera in crops.items():
+        assert set(by_camera) == {o.camera_id for o in step.assignment.observations[crane]}
+
+
+# --- sinks ---------------------------------------------------------------------------------
+
+
+@dataclass
+class FakeStore:
+    facts: list[Fact] = field(default_factory=list)
+    positions: list[CranePosition] = field(default_factory=list)
+
+    def append(self, facts: Any, expected_position: int | None = None) -> None:
+        self.facts.extend(facts)
+
+    def append_positions(self, positions: Sequence[CranePosition]) -> int:
+        self.positions.extend(positions)
+        return len(positions)
+
+
+@dataclass
+class FakeEmitter:
+    facts: list[Fact] = field(default_factory=list)
+    positions: list[CranePosition] = field(default_factory=list)
+
+    def emit_fact(self, fact: Fact) -> None:
+        self.facts.append(fact)
+
+    def emit_position(self, position: CranePosition) -> None:
+        self.positions.append(position)
+
+
+def test_the_store_and_emitter_sinks_pass_everything_on() -> None:
+    script = stop_and_go()
+    store, emitter = FakeStore(), FakeEmitter()
+    for sink in (StoreSink(store), EmitterSink(emitter)):
+        pipeline = SitePipeline(SITE, ScriptedFront(script), FakeClassifier(), sink)
+        for k in range(len(script)):
+            pipeline.step(at(k), {c: image(c, k) for c in ("c1", "c2", "c3")})
+    for target in (store, emitter):
+        assert [f.type for f in target.facts] == ["ActivityObserved"]
+        assert target.positions == [i.position for i in script]
+    assert store.facts == emitter.facts

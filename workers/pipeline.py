@@ -1,0 +1,515 @@
+"""The per-site streaming pipeline: synchronised frames in, telemetry and activity primitives out.
+
+Paper section 3.2 end to end, one time step at a time (DESIGN.md, "The data flow"):
+
+1. the front end (``workers.perception.FrontEnd``: pose, SORT per camera, multi-view floor
+   localization) turns the instant's frames into one ``CranePosition`` per crane it can place;
+2. for every crane, each camera whose track the localizer gave that crane contributes the crop
+   around that track's box (``workers.clips``), kept in a bounded buffer per crane and camera;
+3. the positions go to the sink (telemetry) and to ``ProposalTracker`` (eq. 4);
+4. when a proposal closes, one clip per camera that saw the crane in at least
+   ``MIN_VIEW_FRAMES`` of the interval's frames (``CLIP_FRAMES`` crops sampled evenly,
+   ``sample_positions``) goes to the activity classifier, which fuses the views; a grasp or a
+   release becomes an ``ActivityObserved`` fact at t_act (``representative_time``, eq. 5) with
+   the coordinates of the fix at t_act and the fused probability as confidence.
+
+The crops are cut the way ``training.activity_data`` cut the training clips from the true
+boxes: per frame, around that frame's crane box, a square of ``SIDE_FACTOR`` times the box's
+longer side (``crop_window``), resampled to ``CLIP_SIZE`` pixels. That is exactly the centre
+``CLIP_SIZE`` window of the stored training crops (``centre_window``), so the classifier sees
+the crane at the scale it was trained on. The box is the detection the track matched this frame
+(what the detector saw, as the truth box is what a perfect detector sees), not the Kalman
+filter's smoothed box, which lags a moving crane; the filter's box is the fallback.
+
+Streaming recognition (issue 5 item 1; off unless ``StreamingSettings`` are given): while a
+crane's proposal is open and has at least ``min_fixes`` fixes, its interval so far is classified
+every ``every_fixes`` fixes; the fact is emitted as soon as the decision is a grasp or a release
+with probability at least ``threshold`` and the same label held for ``agreeing_checks``
+consecutive checks. That proposal is then not classified again when it closes.
+
+Latency is kept "as if read at real pace": each emitted fact carries a ``Decision`` whose
+``decided_at`` is the time of the frame whose step decided it plus the wall seconds that step
+had spent up to the decision (decoding, perception, proposals, clips, classification). At real
+pace, a pipeline faster than real time finishes each step before the next frame arrives, so that
+is when the fact would be committed.
+
+No I/O of its own: frames come from the caller, output goes to an injected ``PipelineSink``
+(``workers.sinks``: the embedded store, the backend's ingest API, a list), and the classifier is
+an injected ``ActivityClassifier`` (the ONNX one in process, a Celery task, a fake in tests).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from datetime import datetime, timedelta
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from backend.domain.events import ActivityObserved, CranePosition, keyed_event_id
+from backend.domain.site import Site
+from workers.activity import ActivityDecision, representative_time
+from workers.clips import (
+    CLIP_FRAMES,
+    CLIP_SIZE,
+    MIN_VIEW_FRAMES,
+    SIDE_FACTOR,
+    crop,
+    crop_window,
+    sample_positions,
+)
+from workers.detections import Detections
+from workers.perception import PerceptionStep, StageSeconds
+from workers.proposal import Proposal, ProposalTracker
+from workers.tracking import Track
+
+BUFFER_FRAMES = 900
+"""Crops kept per crane and camera: 15 minutes at 1 FPS, 11 MB. A longer stand keeps only its
+last 15 minutes for its clip (a crane parked that long is waiting, not handling)."""
+RECENT_FACTS = 32
+"""Per crane, how many of its latest fact ids are remembered to refuse a repeat."""
+EMITTED = frozenset({"grasp", "release"})
+"""The primitives that become facts; ``none`` changes no state (Table 1) and is not logged."""
+
+
+class ActivityClassifier(Protocol):
+    """Labels one proposal from its view clips (``workers.activity.OnnxActivityClassifier``)."""
+
+    def classify(self, views: Sequence[NDArray[np.uint8]]) -> ActivityDecision: ...
+
+
+class Perception(Protocol):
+    """The front end (``workers.perception.FrontEnd``): one instant's frames to positions."""
+
+    seconds: StageSeconds
+
+    def step(self, time_: datetime, frames: Mapping[str, NDArray[np.uint8]]) -> PerceptionStep: ...
+
+
+@dataclass(frozen=True)
+class Decision:
+    """How and when an emitted fact was decided (for latency, as if read at real pace)."""
+
+    crane: str
+    start: datetime
+    end: datetime
+    """The proposal's interval (for a streaming decision: the interval so far)."""
+    cameras: tuple[str, ...]
+    """The views classified."""
+    activity: str
+    confidence: float
+    closed_at: datetime
+    """The time of the frame whose step decided it (the closing fix, or the streaming check)."""
+    processing_s: float
+    """Wall seconds that step had spent when the decision was made."""
+    clip_s: float
+    classification_s: float
+    streaming: bool
+
+    @property
+    def decided_at(self) -> datetime:
+        return self.closed_at + timedelta(seconds=self.processing_s)
+
+
+class PipelineSink(Protocol):
+    """Where the pipeline's output goes: telemetry every step, a fact when one is decided."""
+
+    def positions(self, positions: Sequence[CranePosition]) -> None: ...
+
+    def fact(self, fact: ActivityObserved, decision: Decision) -> None: ...
+
+
+@dataclass(frozen=True)
+class StreamingSettings:
+    """Streaming recognition of open proposals (module docstring)."""
+
+    min_fixes: int = 8
+    every_fixes: int = 2
+    threshold: float = 0.9
+    agreeing_checks: int = 2
+
+    def __post_init__(self) -> None:
+        if self.min_fixes < 2 or self.every_fixes < 1 or self.agreeing_checks < 1:
+            raise ValueError("streaming needs min_fixes >= 2, every_fixes >= 1, agreeing >= 1")
+        if not 0.0 < self.threshold <= 1.0:
+            raise ValueError(f"streaming threshold must be in (0, 1], got {self.threshold}")
+
+
+@dataclass
+class PipelineSeconds:
+    """Wall seconds per stage, summed over steps (throughput; ``total`` is the pipeline's)."""
+
+    decode: float = 0.0
+    pose: float = 0.0
+    tracking: float = 0.0
+    localization: float = 0.0
+    proposal: float = 0.0
+    clips: float = 0.0
+    """Cutting crops every step and assembling clips."""
+    classification: float = 0.0
+    sink: float = 0.0
+    steps: int = 0
+    frames: int = 0
+
+    @property
+    def total(self) -> float:
+        return (
+            self.decode
+            + self.pose
+            + self.tracking
+            + self.localization
+            + self.proposal
+            + self.clips
+            + self.classification
+            + self.sink
+        )
+
+    def to_json(self) -> dict[str, float | int]:
+        stages = ("decode", "pose", "tracking", "localization", "proposal", "clips")
+        out: dict[str, float | int] = {s: round(getattr(self, s), 3) for s in stages}
+        out["classification"] = round(self.classification, 3)
+        out["sink"] = round(self.sink, 3)
+        out["total"] = round(self.total, 3)
+        out["steps"], out["frames"] = self.steps, self.frames
+        return out
+
+
+@dataclass
+class PipelineCounts:
+    positions: int = 0
+    proposals: int = 0
+    """Proposals closed (at a move, a gap, or the end of the stream)."""
+    classified: int = 0
+    """Proposals (or open intervals, streaming) given to the classifier."""
+    unseen: int = 0
+    """Closed proposals no camera saw in ``MIN_VIEW_FRAMES`` frames: not classified."""
+    facts: int = 0
+    streaming_checks: int = 0
+    streamed: int = 0
+    """Facts emitted by streaming recognition, before their proposal closed."""
+
+    def to_json(self) -> dict[str, int]:
+        return dict(vars(self))
+
+
+@dataclass(frozen=True)
+class Crop:
+    time: datetime
+    image: NDArray[np.uint8]
+    """(CLIP_SIZE, CLIP_SIZE, 3) RGB."""
+
+
+class CropBuffer:
+    """The latest crops of each crane per camera, at most ``frames`` each (oldest dropped)."""
+
+    def __init__(self, frames: int = BUFFER_FRAMES) -> None:
+        if frames < 1:
+            raise ValueError(f"a crop buffer holds at least one frame, not {frames}")
+        self.frames = frames
+        self._crops: dict[str, dict[str, deque[Crop]]] = {}
+
+    def add(self, crane: str, camera: str, item: Crop) -> None:
+        cameras = self._crops.setdefault(crane, {})
+        cameras.setdefault(camera, deque(maxlen=self.frames)).append(item)
+
+    def between(self, crane: str, start: datetime, end: datetime) -> dict[str, list[Crop]]:
+        """Each camera's crops of ``crane`` with ``start <= time <= end``, by camera id."""
+        found = {}
+        for camera, crops in sorted(self._crops.get(crane, {}).items()):
+            inside = [c for c in crops if start <= c.time <= end]
+            if inside:
+                found[camera] = inside
+        return found
+
+    def forget_before(self, crane: str, instant: datetime) -> None:
+        for crops in self._crops.get(crane, {}).values():
+            while crops and crops[0].time < instant:
+                crops.popleft()
+
+    def __len__(self) -> int:
+        return sum(len(c) for cameras in self._crops.values() for c in cameras.values())
+
+
+def matched_box(track: Track, detections: Detections | None) -> tuple[float, float, float, float]:
+    """The box of the detection ``track`` matched this frame: the one whose keypoints it carries
+    (a track keeps its last matched detection's keypoints); the filter's box if none is."""
+    if detections is not None:
+        for k in range(len(detections)):
+            if np.array_equal(detections.keypoints[k], track.keypoints):
+                x0, y0, x1, y1 = (float(v) for v in detections.boxes_xyxy[k])
+                return x0, y0, x1, y1
+    x0, y0, x1, y1 = (float(v) for v in track.box_xyxy)
+    return x0, y0, x1, y1
+
+
+def crane_crops(
+    step: PerceptionStep,
+    frames: Mapping[str, NDArray[np.uint8]],
+    size: int = CLIP_SIZE,
+    side_factor: float = SIDE_FACTOR,
+) -> dict[str, dict[str, NDArray[np.uint8]]]:
+    """Per crane, per camera: the crop around the box of the track the localizer gave it."""
+    if step.assignment is None:
+        return {}
+    out: dict[str, dict[str, NDArray[np.uint8]]] = {}
+    for crane, observations in step.assignment.observations.items():
+        for observation in observations:
+            camera = observation.camera_id
+            image = frames.get(camera)
+            track = next(
+                (t for t in step.tracks.get(camera, ()) if t.track_id == observation.track_id),
+                None,
+            )
+            if image is None or track is None:
+                continue
+            box = matched_box(track, step.detections.get(camera))
+            if not all(map(math.isfinite, box)):
+                continue
+            window = crop_window(box, side_factor)
+            out.setdefault(crane, {})[camera] = crop(image, window, size)
+    return out
+
+
+def view_clips(
+    crops: Mapping[str, Sequence[Crop]],
+    min_view_frames: int = MIN_VIEW_FRAMES,
+    frames: int = CLIP_FRAMES,
+) -> dict[str, NDArray[np.uint8]]:
+    """One (frames, S, S, 3) clip per camera with at least ``min_view_frames`` crops."""
+    clips = {}
+    for camera, seen in crops.items():
+        if len(seen) >= min_view_frames:
+            picked = sample_positions(len(seen), frames)
+            clips[camera] = np.stack([seen[int(p)].image for p in picked])
+    return clips
+
+
+def observed_fact(
+    site_name: str, crane: str, fixes: Sequence[CranePosition], decision: ActivityDecision
+) -> ActivityObserved:
+    """The primitive at t_act (eq. 5), at the fix of t_act, with a deterministic id."""
+    t_act = representative_time(fixes)
+    fix = min(fixes, key=lambda f: abs((f.time - t_act).total_seconds()))
+    return ActivityObserved(
+        id=keyed_event_id(site_name, crane, "ActivityObserved", t_act),
+        time=t_act,
+        crane=crane,
+        activity=decision.activity,
+        x=fix.x,
+        y=fix.y,
+        z=fix.z,
+        confidence=min(1.0, max(0.0, decision.confidence)),
+    )
+
+
+@dataclass
+class _Streamed:
+    """Streaming state of one crane's open run (identified by its start)."""
+
+    start: datetime
+    label: str | None = None
+    agreeing: int = 0
+    emitted: bool = False
+
+
+@dataclass(frozen=True)
+class StepResult:
+    perceived: PerceptionStep
+    proposals: tuple[Proposal, ...]
+    """Proposals closed this step."""
+    decisions: tuple[Decision, ...]
+    """Facts emitted this step."""
+
+
+@dataclass
+class SitePipeline:
+    """The streaming pipeline of one site (module docstring)."""
+
+    site: Site
+    front: Perception
+    classifier: ActivityClassifier
+    sink: PipelineSink
+    streaming: StreamingSettings | None = None
+    min_view_frames: int = MIN_VIEW_FRAMES
+    buffer_frames: int = BUFFER_FRAMES
+    seconds: PipelineSeconds = field(default_factory=PipelineSeconds)
+    counts: PipelineCounts = field(default_factory=PipelineCounts)
+
+    def __post_init__(self) -> None:
+        self.proposals = ProposalTracker(self.site.thresholds.theta_mm)
+        self.crops = CropBuffer(self.buffer_frames)
+        self._last_fix: dict[str, datetime] = {}
+        self._streamed: dict[str, _Streamed] = {}
+        self._emitted: dict[str, deque[str]] = {}
+        """Per crane, the ids of its latest facts: a fact is never emitted twice."""
+        self._last_time: datetime | None = None
+
+    def step(
+        self, time_: datetime, frames: Mapping[str, NDArray[np.uint8]], *, decode_s: float = 0.0
+    ) -> StepResult:
+        """One synchronised instant: (H, W, 3) uint8 RGB frames by camera id, and the seconds
+        the caller spent decoding them (charged to this step's processing)."""
+        began = time.perf_counter() - decode_s
+        seconds = self.seconds
+        seconds.decode += decode_s
+        before = _front_seconds(self.front.seconds)
+        perceived = self.front.step(time_, frames)
+        after = _front_seconds(self.front.seconds)
+        seconds.pose += after[0] - before[0]
+        seconds.tracking += after[1] - before[1]
+        seconds.localization += after[2] - before[2]
+        seconds.steps += 1
+        seconds.frames += len(frames)
+        self._last_time = time_
+
+        mark = time.perf_counter()
+        for crane, by_camera in crane_crops(perceived, frames).items():
+            for camera, image in by_camera.items():
+                self.crops.add(crane, camera, Crop(time_, image))
+        seconds.clips += time.perf_counter() - mark
+
+        mark = time.perf_counter()
+        self.sink.positions(perceived.positions)
+        seconds.sink += time.perf_counter() - mark
+        self.counts.positions += len(perceived.positions)
+
+        mark = time.perf_counter()
+        closed: list[Proposal] = []
+        grown: list[str] = []
+        for position in perceived.positions:
+            proposal = self.proposals.update(position)
+            if proposal is not None:
+                closed.append(proposal)
+            if position.quality != "predicted":
+                self._last_fix[position.crane] = position.time
+                grown.append(position.crane)
+        seconds.proposal += time.perf_counter() - mark
+
+        decisions = [d for p in closed if (d := self._closed(p, time_, began)) is not None]
+        if self.streaming is not None:
+            decisions.extend(
+                d for crane in grown if (d := self._stream(crane, time_, began)) is not None
+            )
+        for crane, last in self._last_fix.items():
+            run = self.proposals.open_run(crane)
+            self.crops.forget_before(crane, run.start if run is not None else last)
+        return StepResult(perceived, tuple(closed), tuple(decisions))
+
+    def finish(self) -> list[Decision]:
+        """The stream is over: close every open proposal and decide it (at the last step)."""
+        if self._last_time is None:
+            return []
+        began = time.perf_counter()
+        closed = self.proposals.close_all()
+        last = self._last_time
+        decisions = [d for p in closed if (d := self._closed(p, last, began)) is not None]
+        self._streamed.clear()
+        return decisions
+
+    # ----------------------------------------------------------------------------------------
+
+    def _closed(self, proposal: Proposal, now: datetime, began: float) -> Decision | None:
+        self.counts.proposals += 1
+        streamed = self._streamed.pop(proposal.crane, None)
+        if streamed is not None and streamed.start == proposal.start and streamed.emitted:
+            return None
+        outcome = self._classify(proposal)
+        if outcome is None:
+            self.counts.unseen += 1
+            return None
+        decision, cameras, clip_s, classification_s = outcome
+        if decision.activity not in EMITTED:
+            return None
+        return self._emit(proposal, decision, cameras, now, began, clip_s, classification_s, False)
+
+    def _stream(self, crane: str, now: datetime, began: float) -> Decision | None:
+        settings = self.streaming
+        assert settings is not None
+        run = self.proposals.open_run(crane)
+        if run is None:
+            return None
+        state = self._streamed.get(crane)
+        if state is None or state.start != run.start:
+            state = self._streamed[crane] = _Streamed(run.start)
+        count = len(run.fixes)
+        if state.emitted or count < settings.min_fixes:
+            return None
+        if (count - settings.min_fixes) % settings.every_fixes:
+            return None
+        self.counts.streaming_checks += 1
+        outcome = self._classify(run)
+        if outcome is None:
+            return None
+        decision, cameras, clip_s, classification_s = outcome
+        confident = decision.activity in EMITTED and decision.confidence >= settings.threshold
+        if confident and decision.activity == state.label:
+            state.agreeing += 1
+        else:
+            state.label = decision.activity if confident else None
+            state.agreeing = 1 if confident else 0
+        if state.agreeing < settings.agreeing_checks:
+            return None
+        state.emitted = True
+        self.counts.streamed += 1
+        return self._emit(run, decision, cameras, now, began, clip_s, classification_s, True)
+
+    def _classify(
+        self, proposal: Proposal
+    ) -> tuple[ActivityDecision, tuple[str, ...], float, float] | None:
+        mark = time.perf_counter()
+        crops = self.crops.between(proposal.crane, proposal.start, proposal.end)
+        clips = view_clips(crops, self.min_view_frames)
+        clip_s = time.perf_counter() - mark
+        self.seconds.clips += clip_s
+        if not clips:
+            return None
+        mark = time.perf_counter()
+        decision = self.classifier.classify(list(clips.values()))
+        classification_s = time.perf_counter() - mark
+        self.seconds.classification += classification_s
+        self.counts.classified += 1
+        return decision, tuple(clips), clip_s, classification_s
+
+    def _emit(
+        self,
+        proposal: Proposal,
+        decision: ActivityDecision,
+        cameras: tuple[str, ...],
+        now: datetime,
+        began: float,
+        clip_s: float,
+        classification_s: float,
+        streaming: bool,
+    ) -> Decision | None:
+        fact = observed_fact(self.site.name, proposal.crane, proposal.fixes, decision)
+        recent = self._emitted.setdefault(proposal.crane, deque(maxlen=RECENT_FACTS))
+        if fact.event_id in recent:
+            return None
+        recent.append(fact.event_id)
+        record = Decision(
+            crane=proposal.crane,
+            start=proposal.start,
+            end=proposal.end,
+            cameras=cameras,
+            activity=decision.activity,
+            confidence=float(fact.confidence or 0.0),
+            closed_at=now,
+            processing_s=time.perf_counter() - began,
+            clip_s=clip_s,
+            classification_s=classification_s,
+            streaming=streaming,
+        )
+        mark = time.perf_counter()
+        self.sink.fact(fact, record)
+        self.seconds.sink += time.perf_counter() - mark
+        self.counts.facts += 1
+        return record
+
+
+def _front_seconds(seconds: StageSeconds) -> tuple[float, float, float]:
+    return seconds.pose, seconds.tracking, seconds.localization
