@@ -24,6 +24,11 @@ from sim.scenario import load_scenario, site_for
 from sim.truth import write_truth
 from sim.video import VideoWriter
 
+SHORT_RUN_SEED = 3
+"""The ``demo`` seed of the integration tests' generated run (``short_demo_run``): in its first
+``SHORT_RUN_S`` seconds both cranes stand still for a while and one moves on."""
+SHORT_RUN_S = 90.0
+
 LIGHT = Realism(sensor_noise_sigma=1.5, smoke_density=0.1, occlusion=0.0, glare=0.5)
 """Mild realism: quick to render, still a camera's image."""
 

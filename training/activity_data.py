@@ -233,11 +233,7 @@ def read_clips(dataset: Path, split: str) -> ClipSet:
                 keypoints.append(data["keypoints"])
                 labels.append(data["labels"])
             lines = (dataset / f"{name}.jsonl").read_text(encoding="utf-8").splitlines()
-            shard_records = [
-                ClipRecord(**{**json.loads(x), "times": tuple(json.loads(x)["times"])})
-                for x in lines
-                if x.strip()
-            ]
+            shard_records = [_record(json.loads(x)) for x in lines if x.strip()]
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise ActivityDataError(f"{shard}: cannot read the shard ({exc})") from exc
         if len(shard_records) != len(labels[-1]):

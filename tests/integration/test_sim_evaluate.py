@@ -19,41 +19,21 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-import torch
 
 from backend.cli.main import main
 from backend.cli.sim_evaluate import latency_rows
 from backend.domain.events import ActivityObserved, DerivedEvent, keyed_event_id, parse_fact
 from backend.sites import load_site
-from sim.generate import generate
-from sim.scenario import load_scenario
-from training.activity_model import ActivityNet, ActivityNetConfig
-from training.activity_train import export_activity_onnx
+from tests.sim_run import SHORT_RUN_S
 from workers.pipeline import Decision
 
 POSE_MODEL = Path(__file__).resolve().parents[2] / "models" / "pose.onnx"
-SEED = 3
-DURATION_S = 90.0
+DURATION_S = SHORT_RUN_S
 
 
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    run = tmp_path_factory.mktemp("twin") / f"demo-{SEED}"
-    generate(load_scenario("demo"), SEED, DURATION_S, run, workers=1)
-    return run
-
-
-@pytest.fixture(scope="module")
-def grasping_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A tiny classifier that calls every clip a grasp (fused probability about 0.91)."""
-    torch.manual_seed(0)
-    net = ActivityNet(ActivityNetConfig(variant="plain", widths=(8, 8, 8, 8), stem=8)).eval()
-    with torch.no_grad():
-        net.classify.weight.zero_()
-        net.classify.bias.copy_(torch.tensor([3.0, 0.0, 0.0]))
-    path = tmp_path_factory.mktemp("models") / "activity.onnx"
-    export_activity_onnx(net, path)
-    return path
+def run_dir(short_demo_run: Path) -> Path:
+    return short_demo_run
 
 
 def evaluate_json(argv: list[str], capsys: pytest.CaptureFixture[str]) -> dict[str, Any]:

@@ -1,0 +1,118 @@
+"""The activity classifier's data and commands on a real generated run (``training.activity_*``).
+
+The 90 s ``demo`` run of ``short_demo_run`` is cut into view clips; the clips must be what the
+truth says (one per closed interval and camera that saw the crane, labelled as the interval,
+the crane's keypoints inside the crop), the shards must read back as written, and
+``forgetrace train activity`` / ``activity-eval`` must train, export, score and record on them.
+Accuracy is not checked here (one epoch on a handful of clips): the model card's command is.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from backend.cli.main import main
+from sim.recording import read_run
+from training.activity_data import (
+    LABELS,
+    ActivityDataError,
+    export_activity_dataset,
+    read_clips,
+)
+from workers.clips import CLIP_FRAMES, MIN_VIEW_FRAMES, STORED_SIZE
+
+
+@pytest.fixture(scope="module")
+def dataset(short_demo_run: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("clips")
+    export_activity_dataset({"demo-3": short_demo_run}, out, {"demo-3": "train"})
+    return out
+
+
+def test_each_clip_is_one_closed_interval_seen_by_one_camera(
+    dataset: Path, short_demo_run: Path
+) -> None:
+    clips = read_clips(dataset, "train")
+    assert len(clips) > 0
+    assert clips.crops.shape == (len(clips), CLIP_FRAMES, STORED_SIZE, STORED_SIZE, 3)
+    intervals = {
+        (i.crane, i.start.isoformat()): i for i in read_run(short_demo_run).intervals if i.closed
+    }
+    seen = set()
+    for record, label in zip(clips.records, clips.labels, strict=True):
+        start = datetime.fromisoformat(record.start)
+        interval = intervals[(record.crane, start.isoformat())]
+        assert LABELS[int(label)] == record.label == interval.label
+        assert record.frames_seen >= MIN_VIEW_FRAMES
+        assert all(start <= datetime.fromisoformat(t) for t in record.times)
+        seen.add((record.crane, record.start, record.camera))
+    assert len(seen) == len(clips)  # no interval and camera twice
+
+
+def test_the_visible_keypoints_lie_inside_their_crops(dataset: Path) -> None:
+    clips = read_clips(dataset, "train")
+    visible = clips.keypoints[..., 2] > 0
+    xy = clips.keypoints[..., :2][visible]
+    assert len(xy) > 0
+    assert np.all((xy >= 0) & (xy <= STORED_SIZE))
+
+
+def test_a_missing_split_and_a_broken_shard_are_named(dataset: Path, tmp_path: Path) -> None:
+    with pytest.raises(ActivityDataError, match="no run in split 'test'"):
+        read_clips(dataset, "test")
+    broken = tmp_path / "broken"
+    shutil.copytree(dataset, broken)
+    (broken / "demo-3.npz").write_bytes(b"not a shard")
+    with pytest.raises(ActivityDataError, match=r"demo-3\.npz: cannot read the shard"):
+        read_clips(broken, "train")
+    with pytest.raises(ActivityDataError, match="not an activity dataset"):
+        read_clips(tmp_path / "nowhere", "train")
+
+
+def three_splits(dataset: Path, out: Path) -> Path:
+    """The same run under three names, one per split: the commands need all three."""
+    out.mkdir()
+    for name in ("demo-3", "demo-3-val", "demo-3-test"):
+        for suffix in (".npz", ".jsonl"):
+            shutil.copy(dataset / f"demo-3{suffix}", out / f"{name}{suffix}")
+    splits = {"demo-3": "train", "demo-3-val": "val", "demo-3-test": "test"}
+    (out / "dataset.json").write_text(json.dumps({"runs": splits, "labels": list(LABELS)}))
+    return out
+
+
+def test_training_exports_a_model_scored_on_the_held_out_splits(
+    dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data = three_splits(dataset, tmp_path / "data")
+    model = tmp_path / "activity.onnx"
+    argv = ["train", "activity", "--data", str(data), "--out", str(model)]
+    assert main([*argv, "--epochs", "1", "--batch", "4", "--variant", "kpga"]) == 0
+    assert "test accuracy" in capsys.readouterr().out
+    record = json.loads(model.with_suffix(".training.json").read_text())
+    assert record["config"]["variant"] == "kpga"
+    assert record["training_clips"] == len(read_clips(data, "train"))
+    assert set(record["evaluation"]) == {"val", "test"}
+    assert (
+        main(["train", "activity-eval", "--data", str(data), "--model", str(model), "--json"]) == 0
+    )
+    scores = json.loads(capsys.readouterr().out)
+    assert scores["view_clips"]["count"] == len(read_clips(data, "test"))
+    assert scores == record["evaluation"]["test"]
+
+
+def test_bad_options_are_refused_by_name(
+    dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data = three_splits(dataset, tmp_path / "data")
+    assert main(["train", "activity", "--data", str(data), "--out", str(tmp_path / "a.txt")]) == 2
+    assert "must end in .onnx" in capsys.readouterr().err
+    assert main(["train", "activity", "--data", str(data), "--ssim-weight", "-1"]) == 2
+    assert "lambda must not be negative" in capsys.readouterr().err
+    assert main(["train", "activity-eval", "--data", str(data), "--model", str(tmp_path)]) == 2
+    assert str(tmp_path) in capsys.readouterr().err
