@@ -216,6 +216,15 @@ class ClipSet:
         return len(self.labels)
 
 
+def has_split(dataset: Path, split: str) -> bool:
+    """Whether ``dataset.json`` puts any run in ``split`` (False for an unreadable manifest)."""
+    try:
+        summary = json.loads((dataset / "dataset.json").read_text(encoding="utf-8"))
+        return split in summary["runs"].values()
+    except (OSError, ValueError, KeyError, AttributeError):
+        return False
+
+
 def read_clips(dataset: Path, split: str) -> ClipSet:
     """All clips of the runs that ``dataset.json`` puts in ``split``."""
     manifest = dataset / "dataset.json"

@@ -125,7 +125,7 @@ def _config(args: argparse.Namespace, variant: str, ssim_weight: float | None) -
 
 
 def run_activity(args: argparse.Namespace) -> int:
-    from training.activity_data import ActivityDataError, read_clips
+    from training.activity_data import ActivityDataError, has_split, read_clips
     from training.activity_eval import evaluate_onnx
     from training.activity_train import export_activity_onnx, train_activity
 
@@ -137,7 +137,9 @@ def run_activity(args: argparse.Namespace) -> int:
     config = _config(args, args.variant, args.ssim_weight)
     try:
         train = read_clips(args.data, "train")
-        held_out = {split: read_clips(args.data, split) for split in ("val", "test")}
+        held_out = {"test": read_clips(args.data, "test")}
+        if has_split(args.data, "val"):  # optional: no decision is taken on it
+            held_out = {"val": read_clips(args.data, "val"), **held_out}
     except ActivityDataError as exc:
         return fail(str(exc))
     started = datetime.now(UTC)

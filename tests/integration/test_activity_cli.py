@@ -106,6 +106,23 @@ def test_training_exports_a_model_scored_on_the_held_out_splits(
     assert scores == record["evaluation"]["test"]
 
 
+def test_a_dataset_without_validation_runs_is_scored_on_its_test_runs(
+    dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data = three_splits(dataset, tmp_path / "data")
+    manifest = json.loads((data / "dataset.json").read_text())
+    del manifest["runs"]["demo-3-val"]
+    (data / "dataset.json").write_text(json.dumps(manifest))
+    model = tmp_path / "activity.onnx"
+    assert (
+        main(["train", "activity", "--data", str(data), "--out", str(model), "--epochs", "1"]) == 0
+    )
+    capsys.readouterr()
+    assert set(json.loads(model.with_suffix(".training.json").read_text())["evaluation"]) == {
+        "test"
+    }
+
+
 def test_bad_options_are_refused_by_name(
     dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
