@@ -52,15 +52,23 @@ def build_activity_dataset(
     *,
     workers: int | None = None,
     reuse: Sequence[Path] = (),
+    extra_train: Sequence[Path] = (),
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Generate the recipe's runs under ``out/runs`` (kept, reused if present; a run in
     ``reuse`` with the same folder name is used instead of generating it) and cut them into
-    the dataset in ``out``; ``out/recipe.json`` records what was done."""
+    the dataset in ``out``; ``out/recipe.json`` records what was done. ``extra_train`` are
+    runs generated elsewhere (the pose dataset's days) that are cut for training as well."""
     test_seeds = {seed for _, seed in recipe.test_runs}
     overlap = sorted(test_seeds & set(recipe.seeds))
     if overlap:
         raise ValueError(f"seed(s) {overlap} are held-out test days; keep them out of training")
+    test_names = {f"{name}-{seed}" for name, seed in recipe.test_runs}
+    for run in extra_train:
+        if not (run / "run.json").is_file():
+            raise ValueError(f"{run}: not a generated run (no run.json)")
+        if run.name in test_names:
+            raise ValueError(f"{run}: {run.name} is a held-out test day; keep it out of training")
     plan: dict[str, tuple[str, int, str]] = {}
     for seed in recipe.seeds:
         split = "val" if seed in recipe.val_seeds else "train"
@@ -80,9 +88,13 @@ def build_activity_dataset(
             log(f"generating {name} ({recipe.duration_s:g} s)")
             generate(scenario, seed, recipe.duration_s, run_dir, workers=workers)
         runs[name] = run_dir
-    summary = export_activity_dataset(
-        runs, out, {name: split for name, (_, _, split) in plan.items()}, progress=log
-    )
-    record = {"recipe": asdict(recipe), "runs": {k: str(v) for k, v in runs.items()}, **summary}
+    splits = {name: split for name, (_, _, split) in plan.items()}
+    for run in extra_train:
+        if run.name in runs:
+            raise ValueError(f"{run}: a run named {run.name} is already in the dataset")
+        runs[run.name] = run
+        splits[run.name] = "train"
+    summary = export_activity_dataset(runs, out, splits, progress=log)
+    record = {**summary, "recipe": asdict(recipe), "folders": {k: str(v) for k, v in runs.items()}}
     (out / "recipe.json").write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
     return record

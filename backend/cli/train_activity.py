@@ -1,6 +1,7 @@
 """``forgetrace train activity-*``: the activity classifier, from twin clips to ONNX.
 
     forgetrace train activity-data --out DIR [--seeds A-B] [--duration D] [--reuse RUN...]
+                                   [--train-runs RUN...]
     forgetrace train activity --data DIR [--out models/activity.onnx] [--variant V] ...
     forgetrace train activity-eval --data DIR [--model FILE] [--split test] [--json]
     forgetrace train activity-ablation --data DIR [--epochs N] [--json FILE]
@@ -57,6 +58,14 @@ def register(commands: Any) -> None:
         metavar="RUN",
         help="already generated runs to use instead of generating a run of the same name",
     )
+    data.add_argument(
+        "--train-runs",
+        nargs="*",
+        type=Path,
+        default=[],
+        metavar="RUN",
+        help="more generated runs to cut for training, e.g. the pose dataset's days",
+    )
     data.set_defaults(handler=run_activity_data)
 
     train = commands.add_parser("activity", help="train the activity classifier on clips")
@@ -105,7 +114,12 @@ def run_activity_data(args: argparse.Namespace) -> int:
         given["duration_s"] = args.duration
     try:
         record = build_activity_dataset(
-            ActivityDataRecipe(**given), args.out, workers=args.workers, reuse=args.reuse, log=_log
+            ActivityDataRecipe(**given),
+            args.out,
+            workers=args.workers,
+            reuse=args.reuse,
+            extra_train=args.train_runs,
+            log=_log,
         )
     except (ValueError, ScenarioError, ActivityDataError) as exc:
         return fail(str(exc))

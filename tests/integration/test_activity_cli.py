@@ -25,6 +25,7 @@ from training.activity_data import (
     export_activity_dataset,
     read_clips,
 )
+from training.activity_runs import ActivityDataRecipe, build_activity_dataset
 from workers.clips import CLIP_FRAMES, MIN_VIEW_FRAMES, STORED_SIZE
 
 
@@ -133,3 +134,20 @@ def test_bad_options_are_refused_by_name(
     assert "lambda must not be negative" in capsys.readouterr().err
     assert main(["train", "activity-eval", "--data", str(data), "--model", str(tmp_path)]) == 2
     assert str(tmp_path) in capsys.readouterr().err
+
+
+def test_runs_generated_elsewhere_can_be_added_for_training_but_never_a_test_day(
+    short_demo_run: Path, tmp_path: Path
+) -> None:
+    nothing_generated = ActivityDataRecipe(seeds=(), val_seeds=(), test_runs=())
+    record = build_activity_dataset(
+        nothing_generated, tmp_path / "out", extra_train=[short_demo_run], log=lambda _: None
+    )
+    assert record["runs"] == {"demo-3": "train"}
+    assert record["folders"] == {"demo-3": str(short_demo_run)}
+    assert len(read_clips(tmp_path / "out", "train")) > 0
+    with pytest.raises(ValueError, match="not a generated run"):
+        build_activity_dataset(nothing_generated, tmp_path / "x", extra_train=[tmp_path])
+    as_test_day = ActivityDataRecipe(seeds=(), val_seeds=(), test_runs=(("demo", 3),))
+    with pytest.raises(ValueError, match="demo-3 is a held-out test day"):
+        build_activity_dataset(as_test_day, tmp_path / "y", extra_train=[short_demo_run])
