@@ -17,6 +17,9 @@ need_import() {  # need_import MODULE PACKAGE: MODULE importable by the system /
 need /usr/lib/postgresql/15/bin/initdb postgresql-15
 need runuser util-linux
 need ffmpeg ffmpeg
+# The Celery broker of the distributed mode; tests start their own on a loopback port
+# (tests/support/redis_server.py).
+need redis-server redis-server
 
 # The RTSP server of tests/integration/test_sources_rtsp.py: GStreamer's, through PyGObject,
 # under the system interpreter (NOTES.md, "Video and RTSP").

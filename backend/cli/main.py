@@ -23,6 +23,8 @@ SUBCOMMAND_MODULES = (
     "calibrate",
     "sim",
     "train",
+    "ingest",
+    "worker",
 )
 
 
