@@ -38,6 +38,9 @@ ABLATION: tuple[tuple[str, str, float], ...] = (
     ("KPGA lambda=1", "kpga", 1.0),
     ("KPGA lambda=5", "kpga", 5.0),
 )
+"""Table 5's columns, in the paper's order (the order the table is printed in)."""
+SHIPPED_ROW = "KPGA lambda=1"
+"""The paper's choice, trained first so its file is there soonest; chosen before any result."""
 
 
 def register(commands: Any) -> None:
@@ -89,6 +92,12 @@ def register(commands: Any) -> None:
     ablation.add_argument("--data", required=True, type=Path, metavar="DIR", help="clip dataset")
     _training_options(ablation)
     ablation.add_argument("--json", type=Path, metavar="FILE", help="also write the figures here")
+    ablation.add_argument(
+        "--models",
+        type=Path,
+        metavar="DIR",
+        help="export every row's model here (activity-<row>.onnx with its training record)",
+    )
     ablation.set_defaults(handler=run_activity_ablation)
 
 
@@ -140,8 +149,6 @@ def _config(args: argparse.Namespace, variant: str, ssim_weight: float | None) -
 
 def run_activity(args: argparse.Namespace) -> int:
     from training.activity_data import ActivityDataError, has_split, read_clips
-    from training.activity_eval import evaluate_onnx
-    from training.activity_train import export_activity_onnx, train_activity
 
     out: Path = args.out
     if out.suffix != ".onnx":
@@ -156,6 +163,26 @@ def run_activity(args: argparse.Namespace) -> int:
             held_out = {"val": read_clips(args.data, "val"), **held_out}
     except ActivityDataError as exc:
         return fail(str(exc))
+    record = _train_and_export(train, held_out, config, out, args.data)
+    record_path = out.with_suffix(".training.json")
+    test = record["evaluation"]["test"]
+    minutes = record["training_seconds"] / 60
+    print(
+        f"wrote {out} and {record_path} ({minutes:.1f} min); test accuracy: "
+        f"{_percent(test['intervals']['overall'])} per interval, "
+        f"{_percent(test['view_clips']['overall'])} per view clip"
+    )
+    return 0
+
+
+def _train_and_export(
+    train: Any, held_out: dict[str, Any], config: Any, out: Path, data: Path
+) -> dict[str, Any]:
+    """Train, export to ``out``, score the exported file on ``held_out`` and write
+    ``<out>.training.json``; returns that record."""
+    from training.activity_eval import evaluate_onnx
+    from training.activity_train import export_activity_onnx, train_activity
+
     started = datetime.now(UTC)
     clock = time.perf_counter()
     net = train_activity(train, config, log=_log)
@@ -166,11 +193,11 @@ def run_activity(args: argparse.Namespace) -> int:
         "model": out.name,
         "trained_at": started.isoformat(timespec="seconds"),
         "command": (
-            f"forgetrace train activity --data {args.data} --out {out} --variant {config.variant} "
+            f"forgetrace train activity --data {data} --out {out} --variant {config.variant} "
             f"--ssim-weight {config.ssim_weight:g} --epochs {config.epochs} "
             f"--batch {config.batch} --seed {config.seed}"
         ),
-        "dataset": str(args.data),
+        "dataset": str(data),
         "config": asdict(config),
         "net_config": asdict(net.config),
         "training_clips": len(train),
@@ -179,13 +206,7 @@ def run_activity(args: argparse.Namespace) -> int:
     }
     record_path = out.with_suffix(".training.json")
     record_path.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
-    test = scores["test"]
-    print(
-        f"wrote {out} and {record_path} ({seconds / 60:.1f} min); test accuracy: "
-        f"{_percent(test['intervals']['overall'])} per interval, "
-        f"{_percent(test['view_clips']['overall'])} per view clip"
-    )
-    return 0
+    return record
 
 
 def run_activity_eval(args: argparse.Namespace) -> int:
@@ -214,20 +235,34 @@ def run_activity_ablation(args: argparse.Namespace) -> int:
         test = read_clips(args.data, "test")
     except ActivityDataError as exc:
         return fail(str(exc))
-    rows: list[tuple[str, dict[str, Any]]] = []
-    for name, variant, weight in ABLATION:
+    figures_of: dict[str, dict[str, Any]] = {}
+    order = sorted(ABLATION, key=lambda row: row[0] != SHIPPED_ROW)
+    for name, variant, weight in order:
         config = _config(args, variant, weight)
         _log(f"ablation: {name}")
-        clock = time.perf_counter()
-        net = train_activity(train, config, log=_log)
-        figures = evaluate(net, test).to_json()
-        figures["training_seconds"] = round(time.perf_counter() - clock, 1)
+        if args.models is not None:
+            out = args.models / f"activity-{_slug(name)}.onnx"
+            record = _train_and_export(train, {"test": test}, config, out, args.data)
+            figures = dict(record["evaluation"]["test"])
+            figures["training_seconds"] = record["training_seconds"]
+            figures["model"] = str(out)
+        else:
+            clock = time.perf_counter()
+            net = train_activity(train, config, log=_log)
+            figures = evaluate(net, test).to_json()
+            figures["training_seconds"] = round(time.perf_counter() - clock, 1)
         figures["config"] = asdict(config)
-        rows.append((name, figures))
+        figures_of[name] = figures
+    rows = [(name, figures_of[name]) for name, _, _ in ABLATION]
     print(table(rows))
     if args.json is not None:
         args.json.write_text(json.dumps(dict(rows), indent=2) + "\n", encoding="utf-8")
     return 0
+
+
+def _slug(row: str) -> str:
+    """``KPGA lambda=0.1`` -> ``kpga-lambda-0.1``: a file name for a row."""
+    return row.lower().replace(" ", "-").replace("=", "-")
 
 
 def _percent(value: float | None) -> str:

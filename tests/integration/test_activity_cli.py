@@ -151,3 +151,24 @@ def test_runs_generated_elsewhere_can_be_added_for_training_but_never_a_test_day
     as_test_day = ActivityDataRecipe(seeds=(), val_seeds=(), test_runs=(("demo", 3),))
     with pytest.raises(ValueError, match="demo-3 is a held-out test day"):
         build_activity_dataset(as_test_day, tmp_path / "y", extra_train=[short_demo_run])
+
+
+def test_the_ablation_prints_table_5_s_rows_and_exports_each_model(
+    dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data = three_splits(dataset, tmp_path / "data")
+    figures, models = tmp_path / "ablation.json", tmp_path / "models"
+    argv = ["train", "activity-ablation", "--data", str(data), "--epochs", "1", "--batch", "4"]
+    assert main([*argv, "--json", str(figures), "--models", str(models)]) == 0
+    printed = capsys.readouterr().out
+    rows = ["plain", "NST-only", "KPGA lambda=0.1", "KPGA lambda=1", "KPGA lambda=5"]
+    assert list(json.loads(figures.read_text())) == rows  # the paper's column order
+    positions = [printed.index(f"\n{row} ") for row in rows]
+    assert positions == sorted(positions)
+    assert sorted(p.name for p in models.glob("*.onnx")) == [
+        "activity-kpga-lambda-0.1.onnx",
+        "activity-kpga-lambda-1.onnx",
+        "activity-kpga-lambda-5.onnx",
+        "activity-nst-only.onnx",
+        "activity-plain.onnx",
+    ]
