@@ -47,8 +47,12 @@ log = logging.getLogger(__name__)
 
 RTSP_SCHEMES = {"rtsp": 554, "rtsps": 322}
 FFMPEG_OPTIONS_VARIABLE = "OPENCV_FFMPEG_CAPTURE_OPTIONS"
-FFMPEG_OPTIONS = "rtsp_transport;tcp"
-"""TCP, not UDP: a lost UDP packet is a smeared frame; over TCP a frame is whole or late."""
+FFMPEG_OPTIONS = "rtsp_transport;tcp|analyzeduration;0|probesize;32"
+"""TCP, not UDP: a lost UDP packet is a smeared frame; over TCP a frame is whole or late. No
+stream probing beyond the first packet: the SDP already names the codec and its parameters, and
+FFmpeg's default probe (5 s of stream) costs 5 s or more of wall time at 1 FPS, inside a lock
+that OpenCV holds across every open of the process, so a site's cameras would (re)open one after
+another, over 5 s each (three 1 FPS cameras: about 20 s after every drop of the server)."""
 
 
 @dataclass(frozen=True)

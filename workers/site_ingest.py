@@ -145,7 +145,10 @@ class SiteIngest:
                 camera.source,
                 before.value if before else "start",
                 camera.state.value,
-                f" ({camera.last_error})" if camera.last_error else "",
+                # the last error outlives a recovery in the health; not news once live again
+                f" ({camera.last_error})"
+                if camera.last_error and camera.state is not CameraState.LIVE
+                else "",
             )
         now = time.monotonic()
         if force or now - self._last_summary >= self.health_every_s:
