@@ -10,7 +10,11 @@ Augmentation (``augment_clip``), the same for every frame of a clip so motion st
 random square window of the stored crop (70 to 100 % of its side, anywhere inside it) resampled
 to the classifier's size, so the network does not learn the exact framing of the true boxes it is
 trained on; a horizontal flip; and per frame a small colour jitter (the paper's), gain, offset
-and tint.
+and tint. Then, with probability ``reverse_time``, the clip is played backwards
+(``reverse_clip``): a grasp backwards is a release (the loaded tongs come down, open and go up
+empty) and a release backwards a grasp, while a none stays a none. The two differ mostly in the
+order of what happens, and the first model trained without this called a third of the held-out
+grasps releases: the network had learnt what a handling looks like, not which way it went.
 
 ``evaluate(net, clips)`` scores the centre window (what inference cuts): accuracy per view clip
 and per interval, fusing an interval's views by the mean of their class probabilities
@@ -63,6 +67,8 @@ class ActivityTrainConfig:
     seed: int = 0
     min_window: float = 0.7
     """The smallest random window, as a share of the stored crop's side."""
+    reverse_time: float = 0.5
+    """How often a clip is played backwards, a grasp then labelled a release and vice versa."""
 
 
 def augment_clip(
@@ -96,6 +102,17 @@ def augment_clip(
         points[..., 0] = size - points[..., 0]
         points[..., [1, 2], :] = points[..., [2, 1], :]  # the left arm tip becomes the right
     return out, points
+
+
+REVERSED_LABEL = {"grasp": "release", "release": "grasp", "none": "none"}
+
+
+def reverse_clip(
+    clip: NDArray[np.uint8], points: NDArray[np.float64], label: int
+) -> tuple[NDArray[np.uint8], NDArray[np.float64], int]:
+    """The clip and its keypoints played backwards, and the label of what that shows."""
+    reversed_label = LABELS.index(REVERSED_LABEL[LABELS[label]])
+    return clip[::-1].copy(), points[::-1].copy(), reversed_label
 
 
 def centre_clip(
@@ -171,19 +188,23 @@ def train_activity(
         sums: dict[str, float] = defaultdict(float)
         for first in range(0, len(order), config.batch):
             chosen = order[first : first + config.batch]
-            clips, heats = [], []
+            clips, heats, labels = [], [], []
             for k in chosen:
                 clip, points = augment_clip(
                     train.crops[k], train.keypoints[k], rng, min_window=config.min_window
                 )
+                label = int(train.labels[k])
+                if rng.random() < config.reverse_time:
+                    clip, points, label = reverse_clip(clip, points, label)
                 clips.append(clip)
                 heats.append(keypoint_heatmap(points))
+                labels.append(label)
             for group in optimizer.param_groups:
                 group["lr"] = _learning_rate(step, total, config)
             parts = activity_loss(
                 net,
                 clip_tensor(clips),
-                torch.from_numpy(train.labels[chosen]),
+                torch.tensor(labels, dtype=torch.int64),
                 torch.from_numpy(np.stack(heats)),
                 config.ssim_weight,
             )

@@ -25,6 +25,7 @@ from training.activity_train import (
     clip_tensor,
     evaluate,
     export_activity_onnx,
+    reverse_clip,
     score,
     train_activity,
 )
@@ -161,7 +162,10 @@ def learnable_clips(count: int) -> ClipSet:
 def test_a_short_training_learns_an_easy_task_and_the_onnx_file_agrees(tmp_path: Path) -> None:
     clips = learnable_clips(24)
     small = ActivityNetConfig(variant="kpga", widths=(8, 8, 16, 16), stem=8)
-    config = ActivityTrainConfig(variant="kpga", epochs=12, batch=6, warmup_steps=2)
+    # brightness has no direction in time: played backwards it would swap two labels
+    config = ActivityTrainConfig(
+        variant="kpga", epochs=12, batch=6, warmup_steps=2, reverse_time=0.0
+    )
     net = train_activity(clips, config, net_config=small, log=lambda _: None)
     assert evaluate(net, clips).views.overall == 1.0
     model = tmp_path / "activity.onnx"
@@ -188,3 +192,17 @@ def test_a_clip_of_the_wrong_shape_and_a_file_without_metadata_are_named(tmp_pat
     junk.write_bytes(b"not a model")
     with pytest.raises(ActivityModelError, match=r"junk\.onnx: not a usable ONNX model"):
         OnnxActivityClassifier(junk)
+
+
+def test_a_clip_played_backwards_shows_the_opposite_handling() -> None:
+    crops, keypoints = stored_clip(0)
+    for t in range(CLIP_FRAMES):
+        crops[t] = t  # each frame its own brightness
+    keypoints[:, 0, 0] = np.arange(CLIP_FRAMES)
+    grasp, release, none = (LABELS.index(name) for name in ("grasp", "release", "none"))
+    clip, points, label = reverse_clip(crops, keypoints.astype(np.float64), grasp)
+    assert label == release
+    assert [int(frame[0, 0, 0]) for frame in clip] == list(range(CLIP_FRAMES - 1, -1, -1))
+    assert points[0, 0, 0] == CLIP_FRAMES - 1  # the keypoints go with their frames
+    assert reverse_clip(crops, keypoints.astype(np.float64), release)[2] == grasp
+    assert reverse_clip(crops, keypoints.astype(np.float64), none)[2] == none
