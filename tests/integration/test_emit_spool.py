@@ -9,25 +9,22 @@ deadline; nothing here sleeps for a fixed time and then asserts.
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import threading
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import pytest
-import uvicorn
 
-from backend.api.app import create_app
 from backend.api.ingest import MAX_BATCH_ITEMS as API_MAX_BATCH_ITEMS
 from backend.domain.events import ActivityObserved, CranePosition
 from backend.sites import default_site
 from backend.store import EventStore, open_store
 from backend.store.migrate import upgrade
 from backend.store.tokens import TokenRegistry, open_token_registry
+from tests.support.live_backend import LiveBackend, wait_until
 from workers.emit import MAX_BATCH_ITEMS, Emitter
 
 T0 = datetime(2024, 10, 1, 6, 0, tzinfo=UTC)
@@ -45,58 +42,6 @@ def position(second: int) -> CranePosition:
     return CranePosition(
         time=T0 + timedelta(seconds=second), crane="crane-1", x=100.0 * second, y=2.0, z=3.0
     )
-
-
-def wait_until(condition: Callable[[], bool], what: str, deadline_s: float = 15.0) -> None:
-    end = time.monotonic() + deadline_s
-    while not condition():
-        if time.monotonic() > end:
-            raise AssertionError(f"not within {deadline_s} s: {what}")
-        time.sleep(0.01)
-
-
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port: int = probe.getsockname()[1]
-        return port
-
-
-class LiveBackend:
-    """The API under uvicorn on 127.0.0.1, in a thread, on one port across restarts."""
-
-    def __init__(self, store: EventStore, tokens: TokenRegistry) -> None:
-        self.store = store
-        self.tokens = tokens
-        self.port = free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
-        self._server: uvicorn.Server | None = None
-        self._thread: threading.Thread | None = None
-
-    def start(self) -> None:
-        app = create_app(self.store, SITE, snapshot_every=100, tokens=self.tokens)
-        config = uvicorn.Config(
-            app,
-            host="127.0.0.1",
-            port=self.port,
-            log_config=None,
-            log_level="warning",
-            ws="none",
-            lifespan="on",
-        )
-        server = uvicorn.Server(config)
-        self._server = server
-        self._thread = threading.Thread(target=server.run, name="uvicorn", daemon=True)
-        self._thread.start()
-        wait_until(lambda: server.started, "uvicorn started")
-
-    def stop(self) -> None:
-        if self._server is None or self._thread is None:
-            return
-        self._server.should_exit = True
-        self._thread.join(timeout=15)
-        assert not self._thread.is_alive(), "uvicorn did not stop"
-        self._server = self._thread = None
 
 
 @pytest.fixture
@@ -120,7 +65,7 @@ def secret(tokens: TokenRegistry) -> str:
 
 @pytest.fixture
 def backend(store: EventStore, tokens: TokenRegistry) -> Iterator[LiveBackend]:
-    live = LiveBackend(store, tokens)
+    live = LiveBackend(store, tokens, SITE)
     yield live
     live.stop()
 

@@ -28,8 +28,7 @@ from backend.domain.site import Site
 from backend.sites import load_site
 from backend.store import EventStore, open_store
 from backend.store.migrate import upgrade
-from backend.store.tokens import open_token_registry
-from tests.support.live_backend import LiveBackend, wait_until
+from tests.support.live_backend import LiveBackend, serving_with_token, wait_until
 from tests.support.twin_fixtures import (
     fact_rows,
     position_rows,
@@ -88,14 +87,8 @@ def store(tmp_path: Path) -> Iterator[EventStore]:
 
 @pytest.fixture
 def backend(store: EventStore, site: Site, tmp_path: Path) -> Iterator[tuple[LiveBackend, str]]:
-    with open_token_registry(f"sqlite:///{tmp_path}/events.db") as tokens:
-        secret = tokens.create("site-perception", ["ingest"]).secret
-        live = LiveBackend(store, tokens, site)
-        live.start()
-        try:
-            yield live, secret
-        finally:
-            live.stop()
+    with serving_with_token(store, site, f"sqlite:///{tmp_path}/events.db") as served:
+        yield served
 
 
 def start_ingest(

@@ -9,14 +9,15 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 
 import uvicorn
 
 from backend.api.app import create_app
 from backend.domain.site import Site
 from backend.store import EventStore
-from backend.store.tokens import TokenRegistry
+from backend.store.tokens import TokenRegistry, open_token_registry
 from tests.support.redis_server import free_port
 
 
@@ -60,3 +61,18 @@ class LiveBackend:
         self._thread.join(timeout=15)
         assert not self._thread.is_alive(), "uvicorn did not stop"
         self._server = self._thread = None
+
+
+@contextmanager
+def serving_with_token(
+    store: EventStore, site: Site, database_url: str
+) -> Iterator[tuple[LiveBackend, str]]:
+    """The API started over ``store``, and the secret of an ``ingest`` token made for it."""
+    with open_token_registry(database_url) as tokens:
+        secret = tokens.create("site-perception", ["ingest"]).secret
+        live = LiveBackend(store, tokens, site)
+        live.start()
+        try:
+            yield live, secret
+        finally:
+            live.stop()
