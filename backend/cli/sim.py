@@ -3,7 +3,8 @@
     forgetrace sim generate --scenario NAME|FILE --seed N [--duration D] --out DIR [--force]
     forgetrace sim preview DIR [--count N]
     forgetrace sim localize DIR [--model FILE] [--floor-model M] [--json]
-    forgetrace sim evaluate DIR [--model FILE] [--activity-model FILE] [--streaming] [--json]
+    forgetrace sim evaluate DIR [--model FILE] [--activity-model FILE] [--streaming]
+                                [--no-corrections] [--operator-delay S] [--json]
                                 [--out FACTS.jsonl]
 
 ``generate`` writes a run folder (``sim.generate``): ``DIR/site.yaml`` (the calibrated site),
@@ -21,7 +22,9 @@ dispatches; never the true ``ActivityObserved``), folds those and the detected p
 the real FSM, and prints ``forgetrace evaluate``'s report against ``DIR/truth/events.jsonl``,
 plus ``throughput`` (the real-time factor: shop seconds over wall seconds), ``latency_breakdown``
 (the paper's Table 6 over the matched events), ``pipeline`` (counts) and ``events`` (detected
-and true events by type, Fails per 100 handling events). Latency is charged as if the videos
+and true events by type, Fails per 100 handling events). Each Fail is corrected ``--operator-delay``
+seconds later from the truth, as the paper's validation corrected its Fails by hand
+(``sim.operator``); ``--no-corrections`` lets every Fail stand. Latency is charged as if the videos
 were read at real pace: a fact counts as committed at the time of the frame whose step decided
 it plus the wall seconds that step had taken (``workers.pipeline.Decision``); that is its
 ``recorded``, from which ``evaluate`` measures latency.
@@ -292,6 +295,7 @@ def run_localize(args: argparse.Namespace) -> int:
 
 def register_evaluate(commands: Any) -> None:
     from backend.domain.metrics import DEFAULT_TOLERANCES_S
+    from sim.operator import DEFAULT_DELAY_S
 
     parser = commands.add_parser(
         "evaluate",
@@ -366,6 +370,19 @@ def register_evaluate(commands: Any) -> None:
         metavar="S,S,...",
         help="time tolerances in seconds, comma-separated (default: 0 to 60 in steps of 1)",
     )
+    parser.add_argument(
+        "--no-corrections",
+        action="store_true",
+        help="fold the detected facts alone: no operator corrects a Fail (by default each is "
+        "corrected from the truth, as the paper's validation did by hand)",
+    )
+    parser.add_argument(
+        "--operator-delay",
+        type=_seconds_argument,
+        default=DEFAULT_DELAY_S,
+        metavar="S",
+        help=f"seconds from a Fail to the operator's correction (default {DEFAULT_DELAY_S:g})",
+    )
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
     parser.add_argument(
         "--out",
@@ -376,6 +393,16 @@ def register_evaluate(commands: Any) -> None:
     )
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
     parser.set_defaults(handler=run_evaluate)
+
+
+def _seconds_argument(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    if not (value >= 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"seconds must be finite and >= 0, got {text!r}")
+    return value
 
 
 def _tolerances_argument(text: str) -> tuple[float, ...]:
@@ -411,6 +438,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
             tolerances_s=args.tolerances,
             threads=args.threads,
             progress=None if args.quiet else _step_printer(),
+            corrections=not args.no_corrections,
+            operator_delay_s=args.operator_delay,
         )
     except (EvaluateRunError, UsageError) as exc:
         return fail(str(exc))

@@ -17,7 +17,11 @@ by the real FSM (``backend.domain.projection.fold``) and the derived events scor
   to close (the closing frame's time minus the true instant), the perception of that frame,
   clip generation, classification, and the FSM update (the fold's mean seconds per fact);
 - ``pipeline``: telemetry, proposals, classifications, facts, rejected facts;
-- ``events``: detected and true derived events by type, and Fails per 100 true handling events.
+- ``events``: detected and true derived events by type, and Fails per 100 true handling events;
+- ``corrections``: the twin operator's recoveries (``sim.operator``): each Fail is corrected from
+  the truth ``delay_s`` later, as the paper's validation corrected its 34 Fails by hand, so that
+  one misclassification costs its own events and not the rest of the run. ``corrections=False``
+  folds the detected facts alone (every Fail then stands until the end).
 
 Latency: each detected fact's ``recorded`` is its ``Decision.decided_at``: the time of the frame
 whose step decided it plus the wall seconds that step took up to the decision, which is when it
@@ -39,6 +43,8 @@ from backend.cli.common import read_jsonl
 from backend.cli.evaluate import TABLE_TOLERANCES_S, format_report
 from backend.domain.events import (
     ActivityObserved,
+    BadEvent,
+    CraneRecovered,
     DerivedEvent,
     Fact,
     parse_derived,
@@ -55,6 +61,7 @@ from backend.domain.metrics import (
 from backend.domain.projection import canonical_order, fold
 from backend.domain.site import Site, SiteError
 from backend.domain.timestamps import to_ms
+from sim.operator import DEFAULT_DELAY_S, TrueShop, corrected_fold
 from workers.activity import ActivityModelError, OnnxActivityClassifier
 from workers.pipeline import (
     ActivityClassifier,
@@ -104,6 +111,9 @@ class RunEvaluation:
     wall_s: float
     shop_s: float
     streaming: bool
+    corrections: list[CraneRecovered]
+    operator_delay_s: float | None
+    """None: no corrections were made (``corrections=False``)."""
 
     @property
     def realtime_factor(self) -> float:
@@ -126,6 +136,13 @@ class RunEvaluation:
         detected = Counter(e.type for e in self.derived)
         truth = Counter(e.type for e in self.truth)
         handling = truth["Grasp"] + truth["Release"]
+        out["corrections"] = {
+            "enabled": self.operator_delay_s is not None,
+            "delay_s": self.operator_delay_s,
+            "count": len(self.corrections),
+            "to_idle": sum(1 for c in self.corrections if c.to == "idle"),
+            "to_holding": sum(1 for c in self.corrections if c.to == "holding"),
+        }
         out["events"] = {
             "detected": dict(sorted(detected.items())),
             "truth": dict(sorted(truth.items())),
@@ -184,6 +201,14 @@ class RunEvaluation:
             f"{counts['rejected_facts']} rejected by the FSM"
         )
         lines.append(f"Events detected: {events['detected']}; truth: {events['truth']}")
+        fixes = data["corrections"]
+        if fixes["enabled"]:
+            lines.append(
+                f"Operator corrections ({fixes['delay_s']:g} s after each Fail, from the truth): "
+                f"{fixes['to_idle']} RecoverIdle, {fixes['to_holding']} RecoverHolding"
+            )
+        else:
+            lines.append("Operator corrections: none (every Fail stands)")
         if events["fails_per_100_handling"] is not None:
             lines.append(f"Fails per 100 handling events: {events['fails_per_100_handling']:.1f}")
         lines.append(
@@ -225,6 +250,8 @@ def evaluate_run(
     estimator: PoseEstimator | None = None,
     classifier: ActivityClassifier | None = None,
     progress: Callable[[int, float], None] | None = None,
+    corrections: bool = True,
+    operator_delay_s: float = DEFAULT_DELAY_S,
 ) -> RunEvaluation:
     """Run the pipeline over ``run_dir`` and score it (module docstring). ``estimator`` and
     ``classifier`` replace the models named by path (tests)."""
@@ -237,6 +264,7 @@ def evaluate_run(
     site_path = _require(run_dir / "site.yaml", "the run's calibrated site")
     truth_path = _require(run_dir / "truth" / "events.jsonl", "the true derived events")
     facts_path = _require(run_dir / "truth" / "facts.jsonl", "the run's recorded facts")
+    operator = _true_shop(run_dir) if corrections else None
     videos = sorted((run_dir / "cameras").glob("*.mp4"))
     if not videos:
         raise EvaluateRunError(f"{run_dir / 'cameras'}: no camera videos (*.mp4)")
@@ -260,7 +288,13 @@ def evaluate_run(
     detected = [fact.model_copy(update={"recorded": d.decided_at}) for fact, d in sink.facts]
     facts = canonical_order([*registered, *detected])
     began = time.perf_counter()
-    folded = fold(facts, site)
+    made: list[CraneRecovered] = []
+    if operator is None:
+        folded = fold(facts, site)
+    else:
+        corrected = corrected_fold(facts, site, operator, operator_delay_s)
+        folded, made = corrected.result, corrected.corrections
+        facts = canonical_order([*facts, *made])
     fsm_s = (time.perf_counter() - began) / max(1, len(facts))
     tolerances = tuple(tolerances_s)
     report = evaluate(truth, folded.derived, tolerances)
@@ -280,7 +314,27 @@ def evaluate_run(
         wall_s=seconds,
         shop_s=shop_s,
         streaming=streaming is not None,
+        corrections=made,
+        operator_delay_s=operator_delay_s if operator is not None else None,
     )
+
+
+def _true_shop(run_dir: Path) -> TrueShop:
+    """The truth the twin operator looks at: each crane's load and each workpiece's place."""
+    records = []
+    for name in ("cranes.jsonl", "workpieces.jsonl"):
+        path = _require(run_dir / "truth" / name, "the truth the operator corrects from")
+        records.append([obj for _, obj in read_jsonl(path, _json_object)])
+    try:
+        return TrueShop(records[0], records[1])
+    except (KeyError, ValueError) as exc:
+        raise EvaluateRunError(f"{run_dir / 'truth'}: unreadable truth record: {exc}") from exc
+
+
+def _json_object(obj: object) -> dict[str, Any]:
+    if not isinstance(obj, dict):
+        raise BadEvent("not a JSON object")
+    return obj
 
 
 def _replay(

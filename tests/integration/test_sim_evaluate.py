@@ -22,7 +22,13 @@ import pytest
 
 from backend.cli.main import main
 from backend.cli.sim_evaluate import latency_rows
-from backend.domain.events import ActivityObserved, DerivedEvent, keyed_event_id, parse_fact
+from backend.domain.events import (
+    ActivityObserved,
+    CraneRecovered,
+    DerivedEvent,
+    keyed_event_id,
+    parse_fact,
+)
 from backend.sites import load_site
 from tests.sim_run import SHORT_RUN_S
 from workers.pipeline import Decision
@@ -128,12 +134,41 @@ def test_streaming_emits_no_fact_twice(
 ) -> None:
     argv = ["sim", "evaluate", str(run_dir), "--model", str(POSE_MODEL), "--quiet", "--json"]
     argv += ["--activity-model", str(grasping_model), "--streaming", "--stream-min-fixes", "4"]
-    report = evaluate_json(argv, capsys)
+    report = evaluate_json([*argv, "--no-corrections"], capsys)
     counts = report["pipeline"]
     assert counts["streaming"] is True
     assert counts["streaming_checks"] >= 1
     assert counts["streamed"] >= 1
     assert counts["facts"] <= counts["proposals"]
+    assert report["corrections"] == {
+        "enabled": False,
+        "delay_s": None,
+        "count": 0,
+        "to_idle": 0,
+        "to_holding": 0,
+    }
+    detected = report["events"]["detected"]
+    assert "RecoverIdle" not in detected
+    assert "RecoverHolding" not in detected
+
+
+def test_every_error_is_corrected_once_by_the_twin_operator_after_its_delay(
+    closing: tuple[dict[str, Any], Path],
+) -> None:
+    report, out = closing
+    facts = [parse_fact(json.loads(line)) for line in out.read_text().splitlines()]
+    recovered = [f for f in facts if isinstance(f, CraneRecovered)]
+    fixes = report["corrections"]
+    assert fixes["enabled"] is True
+    assert fixes["delay_s"] == 15
+    # A model that calls every clip a grasp makes the crane grasp while holding: Fails.
+    assert report["events"]["detected"].get("Fail", 0) >= 1
+    assert fixes["count"] == len(recovered) >= 1
+    assert fixes["to_idle"] + fixes["to_holding"] == fixes["count"]
+    detected = report["events"]["detected"]
+    assert detected.get("RecoverIdle", 0) + detected.get("RecoverHolding", 0) == len(recovered)
+    assert {f.by for f in recovered} == {"twin-operator"}
+    assert all(f.reason for f in recovered)
 
 
 def test_missing_inputs_are_refused_naming_the_file(

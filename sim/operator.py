@@ -1,0 +1,178 @@
+"""The twin's operator: every Fail corrected from the truth, as the paper's validation did.
+
+The paper's online validation (section 4.3) resolved each of its 34 Fails by hand, producing 19
+``RecoverIdle`` and 15 ``RecoverHolding`` events, and scored those as ``Release`` and ``Grasp``.
+Without that, one misclassified primitive leaves a crane in Error for the rest of the day and
+every later event is lost, so the EDA of an uncorrected run measures the first mistake only.
+``corrected_fold`` is the same protocol made exact on the twin: the facts are folded by the real
+FSM and, ``delay_s`` after each Fail that put a crane into Error, an operator who looks at the
+crane (the truth's ``cranes.jsonl``) records the correction an operator in the browser would:
+
+- the crane is really holding a workpiece the shop knows: ``RecoverHolding`` that workpiece;
+- otherwise ``RecoverIdle``; if the FSM had the crane coupled to a workpiece, it is put down
+  where the truth has it resting (``workpieces.jsonl``), else left where it was last carried.
+
+The correction is a ``CraneRecovered`` fact at the instant the operator acts (the Fail's time
+plus ``delay_s``), folded like any other, so the Recover events it derives carry that time and
+are scored (and penalised when late) like everything else. Pure: the truth comes in as records.
+"""
+
+from __future__ import annotations
+
+import bisect
+import heapq
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from datetime import datetime, timedelta
+from typing import Any
+
+from backend.domain.events import CraneRecovered, Fact, keyed_event_id
+from backend.domain.fsm import Rejected, ShopState, apply
+from backend.domain.projection import FoldResult, Rejection
+from backend.domain.site import Site
+from backend.domain.timestamps import parse_time
+
+DEFAULT_DELAY_S = 15.0
+"""How long the twin's operator takes to notice an Error, look at the crane and click: a guess
+at a quick operator (the paper does not say), kept small so the EDA measures perception."""
+OPERATOR = "twin-operator"
+
+
+@dataclass(frozen=True)
+class _Timeline:
+    """One entity's truth records in time order, looked up by "the latest at or before t"."""
+
+    times: list[datetime] = field(default_factory=list)
+    records: list[Mapping[str, Any]] = field(default_factory=list)
+
+    def at(self, instant: datetime) -> Mapping[str, Any] | None:
+        index = bisect.bisect_right(self.times, instant) - 1
+        return self.records[index] if index >= 0 else None
+
+
+class TrueShop:
+    """What an operator sees on the floor: each crane's load and each workpiece's place."""
+
+    def __init__(
+        self,
+        cranes: Iterable[Mapping[str, Any]],
+        workpieces: Iterable[Mapping[str, Any]],
+    ) -> None:
+        self._cranes = _timelines(cranes, "crane")
+        self._pieces = _timelines(workpieces, "workpiece")
+
+    def holding(self, crane: str, instant: datetime) -> str | None:
+        """The workpiece ``crane`` really holds at ``instant``, if any."""
+        record = self._cranes.get(crane, _Timeline()).at(instant)
+        held = record.get("holding") if record is not None else None
+        return str(held) if held is not None else None
+
+    def resting_place(self, workpiece: str, instant: datetime) -> tuple[float, float] | None:
+        """Where ``workpiece`` really rests at ``instant`` (None unless it is placed)."""
+        record = self._pieces.get(workpiece, _Timeline()).at(instant)
+        if record is None or record.get("state") != "placed":
+            return None
+        return float(record["x"]), float(record["y"])
+
+
+def _timelines(records: Iterable[Mapping[str, Any]], key: str) -> dict[str, _Timeline]:
+    out: dict[str, _Timeline] = {}
+    for record in records:
+        timeline = out.setdefault(str(record[key]), _Timeline())
+        time = parse_time(str(record["time"]))
+        if timeline.times and time < timeline.times[-1]:
+            raise ValueError(f"{key} {record[key]}: truth record at {record['time']} out of order")
+        timeline.times.append(time)
+        timeline.records.append(record)
+    return out
+
+
+@dataclass
+class CorrectedFold:
+    result: FoldResult
+    corrections: list[CraneRecovered]
+    """The operator's facts, in the order they were folded."""
+
+
+def correction(
+    state: ShopState, crane: str, instant: datetime, truth: TrueShop, site: Site
+) -> CraneRecovered:
+    """The operator's recovery of ``crane`` (in Error in ``state``) at ``instant``."""
+    fsm_crane = state.crane(crane)
+    held = truth.holding(crane, instant)
+    fact_id = keyed_event_id(site.name, crane, "CraneRecovered", instant)
+    reason = "corrected from what the crane is really doing (sim evaluate)"
+    if held is not None and held in state.active:
+        piece = state.active[held]
+        carried_elsewhere = piece.status == "Carried" and piece.crane != crane
+        other_load = fsm_crane.workpiece not in (None, held)
+        if not carried_elsewhere and not other_load:
+            return CraneRecovered(
+                id=fact_id,
+                time=instant,
+                crane=crane,
+                to="holding",
+                workpiece=held,
+                reason=reason,
+                by=OPERATOR,
+            )
+    place = None
+    if fsm_crane.workpiece is not None:
+        place = truth.resting_place(fsm_crane.workpiece, instant)
+    return CraneRecovered(
+        id=fact_id,
+        time=instant,
+        crane=crane,
+        to="idle",
+        x=place[0] if place is not None else None,
+        y=place[1] if place is not None else None,
+        reason=reason,
+        by=OPERATOR,
+    )
+
+
+def corrected_fold(
+    facts: Sequence[Fact],
+    site: Site,
+    truth: TrueShop,
+    delay_s: float = DEFAULT_DELAY_S,
+) -> CorrectedFold:
+    """Fold ``facts`` (in canonical order) with the operator's corrections (module docstring).
+
+    One correction per Error episode: the Fails a crane keeps raising while it waits for the
+    operator derive events but schedule nothing more. A correction is folded after every fact
+    of the same instant.
+    """
+    if delay_s < 0:
+        raise ValueError(f"the operator's delay cannot be negative, got {delay_s}")
+    delay = timedelta(seconds=delay_s)
+    queue: list[tuple[datetime, int, Fact | str]] = [
+        (fact.time, i, fact) for i, fact in enumerate(facts)
+    ]
+    heapq.heapify(queue)
+    sequence = len(facts)
+    state = ShopState.initial(site)
+    result = FoldResult(state)
+    corrections: list[CraneRecovered] = []
+    waiting: set[str] = set()
+    while queue:
+        instant, _, item = heapq.heappop(queue)
+        if isinstance(item, str):
+            waiting.discard(item)
+            if state.crane(item).status != "Error":
+                continue
+            item = correction(state, item, instant, truth, site)
+            corrections.append(item)
+        try:
+            derived = apply(state, item, site)
+        except Rejected as exc:
+            result.rejections.append(Rejection(item, str(exc)))
+            continue
+        result.derived.extend(derived)
+        for event in derived:
+            crane = event.crane
+            if event.type == "Fail" and crane is not None and crane not in waiting:
+                waiting.add(crane)
+                heapq.heappush(queue, (event.time + delay, sequence, crane))
+                sequence += 1
+    return CorrectedFold(result, corrections)

@@ -1,0 +1,136 @@
+"""The twin's operator corrects each Fail from the truth, as the paper's validation did by hand.
+
+The truth is written as the twin writes it (``cranes.jsonl`` / ``workpieces.jsonl`` records);
+the facts go through the real FSM. Times are seconds after a fixed start.
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime, timedelta
+from typing import Any
+
+import pytest
+
+from backend.domain.events import (
+    Activity,
+    ActivityObserved,
+    Fact,
+    WorkpieceRegistered,
+)
+from backend.domain.timestamps import format_time
+from backend.sites import default_site
+from sim.operator import TrueShop, corrected_fold
+
+SITE = default_site()
+START = datetime(2024, 10, 1, 6, 0, tzinfo=UTC)
+YARD = (20000.0, 8000.0)
+ELSEWHERE = (40000.0, 15000.0)
+
+
+def at(seconds: float) -> datetime:
+    return START + timedelta(seconds=seconds)
+
+
+def observe(seconds: float, activity: Activity, x: float, y: float) -> ActivityObserved:
+    return ActivityObserved(time=at(seconds), crane="crane-1", activity=activity, x=x, y=y, z=300)
+
+
+def crane_record(seconds: float, holding: str | None) -> dict[str, Any]:
+    return {"time": format_time(at(seconds)), "crane": "crane-1", "holding": holding}
+
+
+def piece_record(seconds: float, state: str, x: float, y: float) -> dict[str, Any]:
+    return {"time": format_time(at(seconds)), "workpiece": "WP1", "state": state, "x": x, "y": y}
+
+
+REGISTERED: list[Fact] = [WorkpieceRegistered(time=at(0), workpiece="WP1", x=YARD[0], y=YARD[1])]
+
+
+def types(events: list[Any]) -> list[str]:
+    return [e.type for e in events]
+
+
+def test_a_grasp_seen_as_release_is_corrected_to_holding_the_workpiece_really_held() -> None:
+    truth = TrueShop(
+        [crane_record(0, None), crane_record(10, "WP1")],
+        [piece_record(0, "placed", *YARD), piece_record(10, "carried", *YARD)],
+    )
+    facts = [*REGISTERED, observe(10, "release", *YARD)]
+
+    folded = corrected_fold(facts, SITE, truth, delay_s=15)
+
+    assert types(folded.result.derived) == ["Incoming", "Fail", "RecoverHolding"]
+    recovery = folded.result.derived[-1]
+    assert recovery.time == at(25)
+    assert recovery.workpiece == "WP1"
+    assert folded.result.state.crane("crane-1").status == "Holding"
+    assert [c.to for c in folded.corrections] == ["holding"]
+
+
+def test_a_missed_release_is_corrected_to_idle_with_the_workpiece_where_it_really_rests() -> None:
+    truth = TrueShop(
+        [crane_record(0, None), crane_record(10, "WP1"), crane_record(50, None)],
+        [
+            piece_record(0, "placed", *YARD),
+            piece_record(10, "carried", *YARD),
+            piece_record(50, "placed", *ELSEWHERE),
+        ],
+    )
+    # The release at 50 s was missed; the crane's next grasp (of nothing) fails.
+    facts = [*REGISTERED, observe(10, "grasp", *YARD), observe(80, "grasp", 30000.0, 3000.0)]
+
+    folded = corrected_fold(facts, SITE, truth, delay_s=5)
+
+    assert types(folded.result.derived) == ["Incoming", "Grasp", "Fail", "RecoverIdle"]
+    piece = folded.result.state.active["WP1"]
+    assert (piece.status, piece.x, piece.y) == ("Placed", *ELSEWHERE)
+    assert folded.result.state.crane("crane-1").status == "Idle"
+
+
+def test_one_correction_per_error_episode_however_many_fails_it_raises() -> None:
+    truth = TrueShop([crane_record(0, None)], [piece_record(0, "placed", *YARD)])
+    facts = [
+        *REGISTERED,
+        observe(10, "release", *YARD),
+        observe(12, "release", *YARD),
+        observe(14, "grasp", *ELSEWHERE),
+    ]
+
+    folded = corrected_fold(facts, SITE, truth, delay_s=15)
+
+    assert types(folded.result.derived) == ["Incoming", "Fail", "Fail", "Fail", "RecoverIdle"]
+    assert len(folded.corrections) == 1
+
+
+def test_a_later_primitive_is_folded_onto_the_corrected_state() -> None:
+    truth = TrueShop(
+        [crane_record(0, None), crane_record(10, "WP1")],
+        [piece_record(0, "placed", *YARD), piece_record(10, "carried", *YARD)],
+    )
+    facts = [*REGISTERED, observe(10, "release", *YARD), observe(60, "release", *ELSEWHERE)]
+
+    folded = corrected_fold(facts, SITE, truth, delay_s=15)
+
+    assert types(folded.result.derived) == ["Incoming", "Fail", "RecoverHolding", "Release"]
+    assert folded.result.state.active["WP1"].x == ELSEWHERE[0]
+
+
+def test_without_a_fail_the_fold_is_the_plain_one() -> None:
+    truth = TrueShop([crane_record(0, None)], [piece_record(0, "placed", *YARD)])
+    facts = [*REGISTERED, observe(10, "grasp", *YARD), observe(40, "release", *ELSEWHERE)]
+
+    folded = corrected_fold(facts, SITE, truth)
+
+    assert types(folded.result.derived) == ["Incoming", "Grasp", "Release"]
+    assert folded.corrections == []
+
+
+def test_truth_records_out_of_order_are_refused_naming_the_entity() -> None:
+    with pytest.raises(ValueError, match="crane crane-1"):
+        TrueShop([crane_record(10, None), crane_record(5, None)], [])
+
+
+def test_a_negative_delay_is_refused() -> None:
+    truth = TrueShop([], [])
+    with pytest.raises(ValueError, match="delay"):
+        corrected_fold(REGISTERED, SITE, truth, delay_s=-1)
