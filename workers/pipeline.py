@@ -43,7 +43,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from typing import Protocol
@@ -339,6 +339,9 @@ class SitePipeline:
     buffer_frames: int = BUFFER_FRAMES
     seconds: PipelineSeconds = field(default_factory=PipelineSeconds)
     counts: PipelineCounts = field(default_factory=PipelineCounts)
+    on_classified: Callable[[Proposal, ActivityDecision, tuple[str, ...]], None] | None = None
+    """Told of every classification (the interval, the fused and per-view decision, the views),
+    ``none`` and unemitted ones included: diagnostics."""
 
     def __post_init__(self) -> None:
         self.proposals = ProposalTracker(self.site.thresholds.theta_mm)
@@ -423,6 +426,7 @@ class SitePipeline:
             self.counts.unseen += 1
             return None
         decision, cameras, clip_s, classification_s = outcome
+        self._notify(proposal, decision, cameras)
         if decision.activity not in EMITTED:
             return None
         return self._emit(proposal, decision, cameras, now, began, clip_s, classification_s, False)
@@ -446,6 +450,7 @@ class SitePipeline:
         if outcome is None:
             return None
         decision, cameras, clip_s, classification_s = outcome
+        self._notify(run, decision, cameras)
         confident = decision.activity in EMITTED and decision.confidence >= settings.threshold
         if confident and decision.activity == state.label:
             state.agreeing += 1
@@ -474,6 +479,12 @@ class SitePipeline:
         self.seconds.classification += classification_s
         self.counts.classified += 1
         return decision, tuple(clips), clip_s, classification_s
+
+    def _notify(
+        self, proposal: Proposal, decision: ActivityDecision, cameras: tuple[str, ...]
+    ) -> None:
+        if self.on_classified is not None:
+            self.on_classified(proposal, decision, cameras)
 
     def _emit(
         self,

@@ -5,7 +5,7 @@
     forgetrace sim localize DIR [--model FILE] [--floor-model M] [--json]
     forgetrace sim evaluate DIR [--model FILE] [--activity-model FILE] [--streaming]
                                 [--no-corrections] [--operator-delay S] [--json]
-                                [--out FACTS.jsonl]
+                                [--out FACTS.jsonl] [--trace DIR]
 
 ``generate`` writes a run folder (``sim.generate``): ``DIR/site.yaml`` (the calibrated site),
 ``DIR/cameras/<id>.mp4``, ``DIR/truth/`` (events, facts and everything else the truth needs)
@@ -391,6 +391,14 @@ def register_evaluate(commands: Any) -> None:
         help="also write the facts folded (MES registrations and detected primitives, with "
         "'recorded' at their decision instant) as JSONL, for forgetrace replay",
     )
+    parser.add_argument(
+        "--trace",
+        type=Path,
+        metavar="DIR",
+        help="also write what the pipeline saw, for diagnosis: DIR/telemetry.jsonl (every crane "
+        "position) and DIR/classifications.jsonl (every classified interval, per-view "
+        "probabilities)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
     parser.set_defaults(handler=run_evaluate)
 
@@ -448,6 +456,11 @@ def run_evaluate(args: argparse.Namespace) -> int:
             result.write_facts(args.out)
         except OSError as exc:
             return fail(f"--out {args.out}: cannot write: {exc.strerror or exc}")
+    if args.trace is not None:
+        try:
+            result.write_trace(args.trace)
+        except OSError as exc:
+            return fail(f"--trace {args.trace}: cannot write: {exc.strerror or exc}")
     print(json.dumps(result.to_json()) if args.json else result.table())
     return EXIT_OK
 

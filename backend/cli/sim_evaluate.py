@@ -31,6 +31,7 @@ would have been committed had the videos been read at real pace (with a real-tim
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections import Counter
@@ -44,6 +45,7 @@ from backend.cli.evaluate import TABLE_TOLERANCES_S, format_report
 from backend.domain.events import (
     ActivityObserved,
     BadEvent,
+    CranePosition,
     CraneRecovered,
     DerivedEvent,
     Fact,
@@ -60,9 +62,9 @@ from backend.domain.metrics import (
 )
 from backend.domain.projection import canonical_order, fold
 from backend.domain.site import Site, SiteError
-from backend.domain.timestamps import to_ms
+from backend.domain.timestamps import format_time, to_ms
 from sim.operator import DEFAULT_DELAY_S, TrueShop, corrected_fold
-from workers.activity import ActivityModelError, OnnxActivityClassifier
+from workers.activity import ActivityDecision, ActivityModelError, OnnxActivityClassifier
 from workers.pipeline import (
     ActivityClassifier,
     Decision,
@@ -72,6 +74,7 @@ from workers.pipeline import (
     StreamingSettings,
 )
 from workers.pose import PoseEstimator, PoseModelError
+from workers.proposal import Proposal
 from workers.sinks import CollectingSink
 from workers.sources import SourceError
 
@@ -113,6 +116,9 @@ class RunEvaluation:
     streaming: bool
     corrections: list[CraneRecovered]
     operator_delay_s: float | None
+    telemetry: list[CranePosition]
+    classifications: list[dict[str, Any]]
+    """Every classified interval (``SitePipeline.on_classified``), as JSON objects."""
     """None: no corrections were made (``corrections=False``)."""
 
     @property
@@ -222,6 +228,17 @@ class RunEvaluation:
             for fact in self.facts:
                 out.write(fact.to_json_line() + "\n")
 
+    def write_trace(self, folder: Path) -> None:
+        """What the pipeline saw, for diagnosis: ``telemetry.jsonl`` (every ``CranePosition``)
+        and ``classifications.jsonl`` (every classified interval with its probabilities)."""
+        folder.mkdir(parents=True, exist_ok=True)
+        with (folder / "telemetry.jsonl").open("w", encoding="utf-8") as out:
+            for position in self.telemetry:
+                out.write(position.to_json_line() + "\n")
+        with (folder / "classifications.jsonl").open("w", encoding="utf-8") as out:
+            for record in self.classifications:
+                out.write(json.dumps(record) + "\n")
+
 
 def _require(path: Path, what: str) -> Path:
     if not path.is_file():
@@ -282,6 +299,10 @@ def evaluate_run(
 
     sink = CollectingSink()
     pipeline = SitePipeline(site, FrontEnd(site, estimator), classifier, sink, streaming)
+    classifications: list[dict[str, Any]] = []
+    pipeline.on_classified = lambda p, d, views: classifications.append(
+        _classification(p, d, views)
+    )
     seconds, steps = _replay(run_dir, site, videos, pipeline, progress)
     shop_s = steps / site.cameras[0].fps
 
@@ -316,7 +337,32 @@ def evaluate_run(
         streaming=streaming is not None,
         corrections=made,
         operator_delay_s=operator_delay_s if operator is not None else None,
+        telemetry=sink.telemetry,
+        classifications=classifications,
     )
+
+
+def _classification(
+    proposal: Proposal, decision: ActivityDecision, views: tuple[str, ...]
+) -> dict[str, Any]:
+    lowest = min(proposal.fixes, key=lambda f: f.z if f.quality == "multi_view" else math.inf)
+    return {
+        "crane": proposal.crane,
+        "start": format_time(proposal.start),
+        "end": format_time(proposal.end),
+        "fixes": len(proposal.fixes),
+        "multi_view_fixes": sum(1 for f in proposal.fixes if f.quality == "multi_view"),
+        "lowest_z": round(lowest.z, 1) if lowest.quality == "multi_view" else None,
+        "x": round(lowest.x, 1),
+        "y": round(lowest.y, 1),
+        "activity": decision.activity,
+        "confidence": round(decision.confidence, 4),
+        "probabilities": {k: round(v, 4) for k, v in decision.probabilities.items()},
+        "views": {
+            view: {k: round(v, 4) for k, v in probabilities.items()}
+            for view, probabilities in zip(views, decision.views, strict=True)
+        },
+    }
 
 
 def _true_shop(run_dir: Path) -> TrueShop:

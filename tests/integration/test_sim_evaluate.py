@@ -55,6 +55,7 @@ def closing(
     out = tmp_path_factory.mktemp("out") / "facts.jsonl"
     argv = ["sim", "evaluate", str(run_dir), "--model", str(POSE_MODEL)]
     argv += ["--activity-model", str(grasping_model), "--json", "--quiet", "--out", str(out)]
+    argv += ["--trace", str(out.parent / "trace")]
     printed = io.StringIO()
     with contextlib.redirect_stdout(printed):
         assert main(argv) == 0
@@ -118,6 +119,28 @@ def test_the_folded_facts_are_mes_registrations_and_well_formed_detected_primiti
     assert [f.time for f in facts] == sorted(f.time for f in facts)
     events = report["events"]
     assert events["detected"]["Incoming"] == events["truth"]["Incoming"] == len(registered)
+
+
+def test_the_trace_holds_every_position_and_every_classification(
+    closing: tuple[dict[str, Any], Path], run_dir: Path
+) -> None:
+    report, out = closing
+    trace = out.parent / "trace"
+    positions = [
+        parse_fact(json.loads(line))
+        for line in (trace / "telemetry.jsonl").read_text().splitlines()
+    ]
+    assert len(positions) == report["pipeline"]["positions"]
+    assert {p.type for p in positions} == {"CranePosition"}
+    classified = [
+        json.loads(line) for line in (trace / "classifications.jsonl").read_text().splitlines()
+    ]
+    assert len(classified) == report["pipeline"]["classified"]
+    for record in classified:
+        assert record["activity"] == "grasp"
+        assert record["start"] <= record["end"]
+        assert set(record["views"]) <= {c.id for c in load_site(run_dir / "site.yaml").cameras}
+        assert record["views"]
 
 
 def test_the_written_facts_replay(
