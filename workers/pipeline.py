@@ -13,6 +13,12 @@ Paper section 3.2 end to end, one time step at a time (DESIGN.md, "The data flow
    release becomes an ``ActivityObserved`` fact at t_act (``representative_time``, eq. 5) with
    the coordinates of the fix at t_act and the fused probability as confidence.
 
+The handling gate: a grasp or a release lowers the gripper to the workpiece, so a crane that
+stands with its gripper high (a loaded crane waiting at travel height, a parked one) is not
+handling whatever its clip looks like. When the site sets ``thresholds.handling_height_mm``, a
+proposal is classified only if one of its multi-view fixes (the only ones with a measured
+height) lies at or below it, or if it has none (nothing then says the gripper stayed up).
+
 The crops are cut the way ``training.activity_data`` cut the training clips from the true
 boxes: per frame, around that frame's crane box, a square of ``SIDE_FACTOR`` times the box's
 longer side (``crop_window``), resampled to ``CLIP_SIZE`` pixels. That is exactly the centre
@@ -188,6 +194,8 @@ class PipelineCounts:
     """Proposals (or open intervals, streaming) given to the classifier."""
     unseen: int = 0
     """Closed proposals no camera saw in ``MIN_VIEW_FRAMES`` frames: not classified."""
+    raised: int = 0
+    """Closed proposals whose gripper stayed above the site's handling height: not classified."""
     facts: int = 0
     streaming_checks: int = 0
     streamed: int = 0
@@ -395,6 +403,8 @@ class SitePipeline:
 
         decisions = [d for p in closed if (d := self._closed(p, time_, began)) is not None]
         if self.streaming is not None:
+            # Streaming waits for the gripper to come down: a run that has not been low yet is
+            # not handling so far.
             decisions.extend(
                 d for crane in grown if (d := self._stream(crane, time_, began)) is not None
             )
@@ -421,6 +431,9 @@ class SitePipeline:
         streamed = self._streamed.pop(proposal.crane, None)
         if streamed is not None and streamed.start == proposal.start and streamed.emitted:
             return None
+        if not self._lowered(proposal):
+            self.counts.raised += 1
+            return None
         outcome = self._classify(proposal)
         if outcome is None:
             self.counts.unseen += 1
@@ -441,7 +454,7 @@ class SitePipeline:
         if state is None or state.start != run.start:
             state = self._streamed[crane] = _Streamed(run.start)
         count = len(run.fixes)
-        if state.emitted or count < settings.min_fixes:
+        if state.emitted or count < settings.min_fixes or not self._lowered(run):
             return None
         if (count - settings.min_fixes) % settings.every_fixes:
             return None
@@ -462,6 +475,14 @@ class SitePipeline:
         state.emitted = True
         self.counts.streamed += 1
         return self._emit(run, decision, cameras, now, began, clip_s, classification_s, True)
+
+    def _lowered(self, proposal: Proposal) -> bool:
+        """Whether the gripper may have come down to handle (module docstring, the gate)."""
+        limit = self.site.thresholds.handling_height_mm
+        if limit is None:
+            return True
+        heights = [f.z for f in proposal.fixes if f.quality == "multi_view"]
+        return not heights or min(heights) <= limit
 
     def _classify(
         self, proposal: Proposal

@@ -150,6 +150,15 @@ class Thresholds(_SiteModel):
     delta_mm: float = Field(
         gt=0, description="Grasp proximity: the largest crane-workpiece distance (Algorithm 1)."
     )
+    handling_height_mm: float | None = Field(
+        default=None,
+        gt=0,
+        description=(
+            "The highest the gripper is when it grasps or releases (the tallest workpiece plus "
+            "a margin for the height's error). A stationary interval whose multi-view fixes all "
+            "stay above it is not handling and is not classified; unset, every one is."
+        ),
+    )
 
 
 class Site(_SiteModel):

@@ -19,6 +19,7 @@ import pytest
 from numpy.typing import NDArray
 
 from backend.domain.events import ActivityObserved, CranePosition, Fact, keyed_event_id
+from backend.domain.site import Site
 from backend.sites import default_site
 from sim.examples import START
 from workers.activity import LABELS, ActivityDecision, representative_time
@@ -158,10 +159,11 @@ def run(
     classifier: FakeClassifier | None = None,
     streaming: StreamingSettings | None = None,
     finish: bool = False,
+    site: Site = SITE,
 ) -> tuple[SitePipeline, CollectingSink, FakeClassifier, list[Decision]]:
     classifier = classifier or FakeClassifier()
     sink = CollectingSink()
-    pipeline = SitePipeline(SITE, ScriptedFront(script), classifier, sink, streaming)
+    pipeline = SitePipeline(site, ScriptedFront(script), classifier, sink, streaming)
     decided: list[Decision] = []
     for k in range(len(script)):
         frames = {c: image(c, k) for c in ("c1", "c2", "c3")}
@@ -253,6 +255,68 @@ def test_the_end_of_the_stream_closes_and_decides_the_open_stop() -> None:
     assert [d.closed_at for d in late] == [at(19)]
     assert len(sink.facts) == 1
     assert pipeline.finish() == []
+
+
+# --- the handling gate: the gripper must come down --------------------------------------------
+
+GATED = SITE.model_copy(
+    update={"thresholds": SITE.thresholds.model_copy(update={"handling_height_mm": 1_000.0})}
+)
+
+
+def raised(script: Sequence[Instant], quality: str = "multi_view") -> list[Instant]:
+    """The script with the gripper never lower than 3 m, every fix of the given quality."""
+    out = []
+    for instant in script:
+        position = instant.position
+        if position is not None:
+            update = {"z": max(position.z, 3_000.0), "quality": quality}
+            position = position.model_copy(update=update)
+        out.append(Instant(position, instant.cameras))
+    return out
+
+
+def test_a_stop_where_the_gripper_came_down_is_classified_under_the_gate() -> None:
+    pipeline, sink, classifier, _ = run(stop_and_go(), site=GATED)
+    assert len(classifier.calls) == 1
+    assert len(sink.facts) == 1
+    assert pipeline.counts.raised == 0
+
+
+def test_a_stop_with_the_gripper_high_in_every_multi_view_fix_is_not_handling() -> None:
+    pipeline, sink, classifier, _ = run(raised(stop_and_go()), site=GATED)
+    assert classifier.calls == []
+    assert sink.facts == []
+    assert pipeline.counts.proposals == 1
+    assert pipeline.counts.raised == 1
+    # Without the site's handling height there is no gate.
+    _, _, ungated, _ = run(raised(stop_and_go()))
+    assert len(ungated.calls) == 1
+
+
+def test_a_stop_seen_by_one_view_only_has_no_measured_height_and_is_classified() -> None:
+    pipeline, _, classifier, _ = run(raised(stop_and_go(), "single_view"), site=GATED)
+    assert len(classifier.calls) == 1
+    assert pipeline.counts.raised == 0
+
+
+def test_streaming_waits_for_the_gripper_to_come_down() -> None:
+    pipeline, sink, classifier, _ = run(raised(stop_and_go()), streaming=STREAMING, site=GATED)
+    assert classifier.calls == []
+    assert pipeline.counts.streaming_checks == 0
+    assert sink.facts == []
+
+
+def test_the_observer_is_told_of_every_classification_none_included() -> None:
+    told: list[tuple[str, str, tuple[str, ...]]] = []
+    classifier = FakeClassifier("none", 0.99)
+    sink = CollectingSink()
+    pipeline = SitePipeline(SITE, ScriptedFront(stop_and_go()), classifier, sink)
+    pipeline.on_classified = lambda p, d, views: told.append((p.crane, d.activity, views))
+    for k in range(20):
+        pipeline.step(at(k), {c: image(c, k) for c in ("c1", "c2", "c3")})
+    assert told == [(CRANE_ID, "none", ("c1", "c3"))]
+    assert sink.facts == []
 
 
 def test_telemetry_goes_to_the_sink_every_step() -> None:

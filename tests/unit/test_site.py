@@ -97,6 +97,7 @@ def test_default_site_is_the_papers_shop() -> None:
     )
     assert site.thresholds.theta_mm == 800
     assert site.thresholds.delta_mm == 800
+    assert site.thresholds.handling_height_mm is None  # optional: no handling gate
     assert site.localization is None
     assert site.floor_model_name == "projective", "every camera of the default site has its P"
     assert site.cranes_along_x() == {"bay-1": ("crane-2", "crane-1")}
@@ -350,7 +351,7 @@ def test_camera_source_is_redacted_in_the_public_view() -> None:
     assert "hunter2" not in json.dumps(view)
     assert [c["source"] for c in view["cameras"]] == ["redacted", None]
     assert view["cameras"][0]["id"] == "c1"
-    assert view["thresholds"] == {"theta_mm": 800.0, "delta_mm": 800.0}
+    assert view["thresholds"] == {"theta_mm": 800.0, "delta_mm": 800.0, "handling_height_mm": None}
 
 
 def test_camera_source_is_available_to_the_code_that_opens_the_stream() -> None:
@@ -389,6 +390,12 @@ def test_site_models_are_frozen() -> None:
             line_of(SMALL_SITE, "thresholds:"),
             "thresholds.delta_mm",
             "Field required",
+        ),
+        (
+            edited("delta_mm: 800}", "delta_mm: 800, handling_height_mm: 0}"),
+            line_of(SMALL_SITE, "thresholds:"),
+            "thresholds.handling_height_mm",
+            "greater than 0",
         ),
         (
             edited("    fps: 1\n", "    fps: 1\n    zoom: 2\n"),
@@ -522,6 +529,7 @@ def test_site_models_are_frozen() -> None:
     ids=[
         "typo-in-a-key",
         "missing-field",
+        "handling-height-not-positive",
         "unknown-camera-field",
         "singular-homography-zero-row",
         "singular-homography-dependent-rows",
