@@ -50,7 +50,6 @@ from backend.domain.events import (
     DerivedEvent,
     Fact,
     parse_derived,
-    parse_fact,
 )
 from backend.domain.metrics import (
     DEFAULT_TOLERANCES_S,
@@ -63,6 +62,7 @@ from backend.domain.metrics import (
 from backend.domain.projection import canonical_order, fold
 from backend.domain.site import Site, SiteError
 from backend.domain.timestamps import format_time, to_ms
+from sim.mes_feed import FeedError, mes_facts
 from sim.operator import DEFAULT_DELAY_S, TrueShop, corrected_fold
 from workers.activity import ActivityDecision, ActivityModelError, OnnxActivityClassifier
 from workers.pipeline import (
@@ -77,9 +77,6 @@ from workers.pose import PoseEstimator, PoseModelError
 from workers.proposal import Proposal
 from workers.sinks import CollectingSink
 from workers.sources import SourceError
-
-PERCEIVED = frozenset({"ActivityObserved", "CranePosition"})
-"""Fact types perception produces: never taken from the truth."""
 
 
 class EvaluateRunError(RuntimeError):
@@ -246,16 +243,6 @@ def _require(path: Path, what: str) -> Path:
     return path
 
 
-def mes_facts(path: Path) -> list[Fact]:
-    """The facts of ``truth/facts.jsonl`` an MES feed or an operator would send (not perceived),
-    without ``recorded`` (they are not what latency is measured on)."""
-    return [
-        fact.model_copy(update={"recorded": None})
-        for _, fact in read_jsonl(path, parse_fact)
-        if fact.type not in PERCEIVED
-    ]
-
-
 def evaluate_run(
     run_dir: Path,
     *,
@@ -290,7 +277,10 @@ def evaluate_run(
     except SiteError as exc:
         raise EvaluateRunError(str(exc)) from exc
     truth = [event for _, event in read_jsonl(truth_path, parse_derived)]
-    registered = mes_facts(facts_path)
+    try:
+        registered = mes_facts(facts_path)
+    except FeedError as exc:
+        raise EvaluateRunError(str(exc)) from exc
     try:
         estimator = estimator or pipeline_estimator(pose_model, threads)
         classifier = classifier or OnnxActivityClassifier(activity_model, threads)

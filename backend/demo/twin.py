@@ -25,11 +25,11 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
-from backend.cli.sim_evaluate import mes_facts
 from backend.domain.events import ActivityObserved, CranePosition, Fact
 from backend.domain.site import Site
 from backend.store.base import EventStore
 from backend.store.errors import StoreClosed
+from sim.mes_feed import mes_facts
 from workers.pipeline import ActivityClassifier, Decision, SitePipeline
 from workers.pose import PoseEstimator
 
