@@ -66,6 +66,12 @@ class Settings(BaseSettings):
     ingest_token: str | None = Field(
         default=None, description="The ingest token (forgetrace users token create)."
     )
+    session_idle_timeout_s: float = Field(
+        default=30 * 60, gt=0, description="A browser session ends after this long unused."
+    )
+    session_absolute_timeout_s: float = Field(
+        default=12 * 60 * 60, gt=0, description="A browser session ends this long after login."
+    )
 
     @model_validator(mode="after")
     def _check_distributed(self) -> Settings:
@@ -83,6 +89,11 @@ class Settings(BaseSettings):
                 f"{self.task_soft_time_limit_s} / {self.task_time_limit_s} / "
                 f"{self.visibility_timeout_s}: a task still running at the visibility timeout "
                 "would be handed to a second worker"
+            )
+        if self.session_idle_timeout_s > self.session_absolute_timeout_s:
+            raise ValueError(
+                f"session_idle_timeout_s ({self.session_idle_timeout_s}) must not exceed "
+                f"session_absolute_timeout_s ({self.session_absolute_timeout_s})"
             )
         return self
 

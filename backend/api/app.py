@@ -2,8 +2,11 @@
 
 The projector follows the store in a background thread for the app's lifetime; the routes only
 read from it. Workers write through the ingest router (``backend.api.ingest``), authorised by
-the API tokens of ``tokens``. A store that cannot be reached answers 503 on every route, so a
-worker knows to spool and retry. Nothing is built at import time.
+the API tokens of ``tokens``; people sign in through ``backend.api.sessions`` as the users of
+``users``. Every other route says which permission it needs (``backend.api.roles``), and every
+response carries the security headers of ``backend.api.headers``. A store that cannot be
+reached answers 503 on every route, so a worker knows to spool and retry. Nothing is built at
+import time.
 """
 
 from __future__ import annotations
@@ -14,11 +17,15 @@ from contextlib import asynccontextmanager
 from datetime import datetime
 from typing import Annotated
 
-from fastapi import FastAPI, HTTPException, Query, Request, status
+from fastapi import Depends, FastAPI, HTTPException, Query, Request, status
 from fastapi.responses import JSONResponse
 
+from backend.api.headers import SecurityHeaders
 from backend.api.ingest import ingest_router
+from backend.api.login_limit import LoginLimiter
+from backend.api.roles import Permission, require
 from backend.api.schemas import EventPage, Health, LoggedFact, StateView
+from backend.api.sessions import sessions_router
 from backend.domain.projection import state_json
 from backend.domain.site import Site
 from backend.domain.timestamps import normalize
@@ -26,6 +33,7 @@ from backend.projector import LiveProjector
 from backend.store.base import EventStore
 from backend.store.errors import SchemaNotReady, StoreUnavailable
 from backend.store.tokens import TokenRegistry
+from backend.store.users import UserRegistry
 
 RETRY_AFTER_S = 5
 """What a 503 asks a client to wait before it tries again."""
@@ -36,8 +44,15 @@ def create_app(
     site: Site,
     snapshot_every: int = 1_000,
     tokens: TokenRegistry | None = None,
+    users: UserRegistry | None = None,
+    login_limiter: LoginLimiter | None = None,
 ) -> FastAPI:
-    """The API over ``store``; without ``tokens`` no API token exists and ingest answers 401."""
+    """The API over ``store``.
+
+    Without ``tokens`` no API token exists and ingest answers 401; without ``users`` nobody
+    can sign in, and every route but health answers 401. ``login_limiter`` (default: the
+    standard limits on the monotonic clock) counts failed logins; tests pass their own clock.
+    """
     projector = LiveProjector(store, site, snapshot_every=snapshot_every)
     stop = threading.Event()
 
@@ -62,16 +77,20 @@ def create_app(
     app.state.projector = projector
     app.state.store = store
     app.state.tokens = tokens
+    app.state.users = users  # read by backend.api.roles.require
+    app.add_middleware(SecurityHeaders)
     app.add_exception_handler(StoreUnavailable, _store_unavailable)
     app.add_exception_handler(SchemaNotReady, _store_unavailable)
+    app.include_router(sessions_router(users, login_limiter or LoginLimiter()))
     app.include_router(ingest_router(store, tokens))
+    readers = [Depends(require(Permission.READ))]
 
     @app.get("/api/health", response_model=Health, tags=["system"])
     def health() -> Health:
         engine = "postgresql" if store.url.startswith("postgresql") else "sqlite"
         return Health(status="ok", store=engine, head=store.head(), folded=projector.position)
 
-    @app.get("/api/state", response_model=StateView, tags=["state"])
+    @app.get("/api/state", response_model=StateView, tags=["state"], dependencies=readers)
     def state(
         at: Annotated[
             datetime | None,
@@ -88,7 +107,7 @@ def create_app(
         view = state_json(projector.state_at(moment), site)
         return StateView.model_validate({**view, "live": False})
 
-    @app.get("/api/events", response_model=EventPage, tags=["events"])
+    @app.get("/api/events", response_model=EventPage, tags=["events"], dependencies=readers)
     def events(
         after: Annotated[int, Query(ge=0, description="Return facts after this position.")] = 0,
         limit: Annotated[int, Query(ge=1, le=1000)] = 100,

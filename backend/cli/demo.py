@@ -38,10 +38,12 @@ def run(args: argparse.Namespace) -> int:
 
     from backend.api.app import create_app
     from backend.cli.common import fail
+    from backend.demo.accounts import demo_accounts
     from backend.demo.feeder import DemoFeeder
     from backend.sites import default_site, load_site
     from backend.store import open_store
     from backend.store.migrate import upgrade
+    from backend.store.users import open_user_registry
 
     if args.speed <= 0:
         return fail(f"--speed {args.speed}: must be positive")
@@ -65,7 +67,9 @@ def run(args: argparse.Namespace) -> int:
     url = f"sqlite:///{args.data / 'forgetrace.db'}"
     upgrade(url)
     store = open_store(url)
-    app = create_app(store, site)
+    users = open_user_registry(url)
+    passwords = demo_accounts(users)
+    app = create_app(store, site, users=users)
     stop = threading.Event()
     if args.script:
         target = DemoFeeder(store, speed=args.speed).run
@@ -75,11 +79,15 @@ def run(args: argparse.Namespace) -> int:
         target = TwinFeeder(run_dir, store, site, estimator, classifier, speed=args.speed).run
     feed = threading.Thread(target=target, args=(stop,), name="demo-feed", daemon=True)
     feed.start()
-    print(f"forgetrace demo: http://127.0.0.1:{args.port}/api/state (Ctrl-C to stop)", flush=True)
+    print(f"forgetrace demo: http://127.0.0.1:{args.port}/ (Ctrl-C to stop)", flush=True)
+    print("sign in (POST /api/session) as one of, user / password:", flush=True)
+    for name, password in passwords.items():
+        print(f"  {name:<9} {password}", flush=True)
     try:
         uvicorn.run(app, host="127.0.0.1", port=args.port, log_level="warning")
     finally:
         stop.set()
         feed.join(timeout=5)
         store.close()
+        users.close()
     return 0

@@ -22,6 +22,7 @@ def run(args: argparse.Namespace) -> int:
     from backend.store import open_store
     from backend.store.migrate import upgrade
     from backend.store.tokens import open_token_registry
+    from backend.store.users import SessionPolicy, open_user_registry
 
     settings = load_settings()
     try:
@@ -31,10 +32,18 @@ def run(args: argparse.Namespace) -> int:
     upgrade(settings.database_url)
     store = open_store(settings.database_url)
     tokens = open_token_registry(settings.database_url)
-    app = create_app(store, site, snapshot_every=settings.snapshot_every, tokens=tokens)
+    policy = SessionPolicy(
+        idle_timeout_s=settings.session_idle_timeout_s,
+        absolute_timeout_s=settings.session_absolute_timeout_s,
+    )
+    users = open_user_registry(settings.database_url, policy=policy)
+    app = create_app(
+        store, site, snapshot_every=settings.snapshot_every, tokens=tokens, users=users
+    )
     try:
         uvicorn.run(app, host=args.host, port=args.port, log_level="info")
     finally:
+        users.close()
         tokens.close()
         store.close()
     return 0

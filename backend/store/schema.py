@@ -14,6 +14,14 @@ millisecond: a resent position is the same row.
 scopes it grants, the SHA-256 of its secret (never the secret), when it was created and, once
 revoked, when. A name is never reused, so a revoked token stays on record under its name.
 
+``users`` are the people who sign in: a username, one role (viewer, operator, manager, admin),
+the argon2id hash of the password (never the password), when the account was created and, once
+disabled, when. ``user_sessions`` are their browser sessions: keyed by the SHA-256 of the
+session secret that the cookie carries (never the secret), with when the session began, when it
+was last seen and when it expires at the latest; ``ended_ms`` and ``ended_why`` record a logout,
+a new login from the same browser, or the user being disabled. Both are ordinary state, updated
+in place, and keep their rows: who could sign in, and when, stays on record.
+
 ``SCHEMA_REVISION`` is the Alembic revision this code reads and writes; ``open_store`` refuses
 a database at any other revision (a test checks it is the migrations' head).
 """
@@ -22,7 +30,7 @@ from __future__ import annotations
 
 import sqlalchemy as sa
 
-SCHEMA_REVISION = "0002"
+SCHEMA_REVISION = "0003"
 
 # SQLite makes a column declared exactly INTEGER PRIMARY KEY an alias of the rowid, so the log
 # is stored in position order without a second index; BIGINT would not alias it.
@@ -68,4 +76,39 @@ api_tokens = sa.Table(
     sa.Column("created_ms", sa.BigInteger(), nullable=False),
     sa.Column("revoked_ms", sa.BigInteger(), nullable=True),
     sa.UniqueConstraint("secret_sha256", name="uq_api_tokens_secret_sha256"),
+)
+
+ROLE_NAMES = ("viewer", "operator", "manager", "admin")
+"""Every role a user may hold, least to most trusted (``backend.store.users.ROLES``)."""
+
+users = sa.Table(
+    "users",
+    metadata,
+    sa.Column("username", sa.String(64), primary_key=True),
+    sa.Column("role", sa.String(16), nullable=False),
+    sa.Column("password_hash", sa.String(512), nullable=False),
+    sa.Column("created_ms", sa.BigInteger(), nullable=False),
+    sa.Column("disabled_ms", sa.BigInteger(), nullable=True),
+    sa.CheckConstraint(
+        "role IN ('viewer', 'operator', 'manager', 'admin')", name="ck_users_role_known"
+    ),
+)
+
+user_sessions = sa.Table(
+    "user_sessions",
+    metadata,
+    sa.Column("session_sha256", sa.String(64), primary_key=True),
+    sa.Column(
+        "username",
+        sa.String(64),
+        sa.ForeignKey("users.username", name="fk_user_sessions_username"),
+        nullable=False,
+    ),
+    sa.Column("created_ms", sa.BigInteger(), nullable=False),
+    sa.Column("last_seen_ms", sa.BigInteger(), nullable=False),
+    sa.Column("expires_ms", sa.BigInteger(), nullable=False),
+    sa.Column("ended_ms", sa.BigInteger(), nullable=True),
+    sa.Column("ended_why", sa.String(16), nullable=True),
+    # Disabling a user ends all of their sessions: the index finds them without a scan.
+    sa.Index("ix_user_sessions_username", "username"),
 )

@@ -1,8 +1,9 @@
 """The first API, on a real SQLite store fed by the scripted demo shift.
 
 The shift is played fast (thousands of times real pace) into the store; the tests then ask the
-API what a supervisor's map would ask: is it healthy, where is everything now, where was
-everything at a past instant, what is in the log.
+API what a supervisor's map would ask, signed in as a viewer: is it healthy, where is
+everything now, where was everything at a past instant, what is in the log. (Who may ask is
+tests/integration/test_role_matrix.py's.)
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ from backend.sites import default_site
 from backend.store import open_store
 from backend.store.base import EventStore
 from backend.store.migrate import upgrade
+from backend.store.users import open_user_registry
+from tests.support.accounts import FAST_ARGON2, sign_in
 
 SITE = default_site()
 ORIGIN = datetime(2026, 12, 12, 6, 0, tzinfo=UTC)
@@ -32,10 +35,15 @@ ORIGIN = datetime(2026, 12, 12, 6, 0, tzinfo=UTC)
 
 # One fed store for the module: every test here only reads, and feeding takes seconds.
 @pytest.fixture(scope="module")
-def store(tmp_path_factory: pytest.TempPathFactory) -> Iterator[EventStore]:
+def database_url(tmp_path_factory: pytest.TempPathFactory) -> str:
     url = f"sqlite:///{tmp_path_factory.mktemp('api') / 'api.db'}"
     upgrade(url)
-    with open_store(url) as opened:
+    return url
+
+
+@pytest.fixture(scope="module")
+def store(database_url: str) -> Iterator[EventStore]:
+    with open_store(database_url) as opened:
         yield opened
 
 
@@ -45,13 +53,17 @@ def timeline() -> list[Emission]:
 
 
 @pytest.fixture(scope="module")
-def client(store: EventStore, timeline: list[Emission]) -> Iterator[TestClient]:
-    app = create_app(store, SITE, snapshot_every=50)
-    with TestClient(app) as client:
-        feeder = DemoFeeder(store, speed=100_000, clock=lambda: ORIGIN, cycles=1)
-        feeder.run(threading.Event())
-        wait_until_folded(client)
-        yield client
+def client(database_url: str, store: EventStore, timeline: list[Emission]) -> Iterator[TestClient]:
+    """A supervisor's browser, signed in as a viewer."""
+    with open_user_registry(database_url, hasher=FAST_ARGON2) as users:
+        users.add("supervisor", "viewer", "a supervisor's password")
+        app = create_app(store, SITE, snapshot_every=50, users=users)
+        with TestClient(app) as client:
+            sign_in(client, "supervisor", "a supervisor's password")
+            feeder = DemoFeeder(store, speed=100_000, clock=lambda: ORIGIN, cycles=1)
+            feeder.run(threading.Event())
+            wait_until_folded(client)
+            yield client
 
 
 def wait_until_folded(client: TestClient, deadline_s: float = 10.0) -> None:
@@ -170,5 +182,5 @@ def test_the_api_describes_itself_without_pages_that_load_from_the_internet(
     client: TestClient,
 ) -> None:
     schema = client.get("/openapi.json").json()
-    assert {"/api/health", "/api/state", "/api/events"} <= set(schema["paths"])
+    assert {"/api/health", "/api/state", "/api/events", "/api/session"} <= set(schema["paths"])
     assert client.get("/docs").status_code == 404

@@ -27,6 +27,8 @@ from backend.sites import default_site
 from backend.store import EventStore, open_store
 from backend.store.migrate import upgrade
 from backend.store.tokens import TokenRegistry, open_token_registry
+from backend.store.users import UserRegistry, open_user_registry
+from tests.support.accounts import FAST_ARGON2, PASSWORD, sign_in
 
 T0 = datetime(2024, 10, 1, 6, 0, tzinfo=UTC)
 Json = dict[str, Any]
@@ -97,8 +99,16 @@ def tokens(database_url: str) -> Iterator[TokenRegistry]:
 
 
 @pytest.fixture
-def client(store: EventStore, tokens: TokenRegistry) -> Iterator[TestClient]:
-    with TestClient(create_app(store, default_site(), tokens=tokens)) as client:
+def users(database_url: str) -> Iterator[UserRegistry]:
+    """The people of the plant: one supervisor, who watches the live state."""
+    with open_user_registry(database_url, hasher=FAST_ARGON2) as registry:
+        registry.add("supervisor", "viewer", PASSWORD)
+        yield registry
+
+
+@pytest.fixture
+def client(store: EventStore, tokens: TokenRegistry, users: UserRegistry) -> Iterator[TestClient]:
+    with TestClient(create_app(store, default_site(), tokens=tokens, users=users)) as client:
         yield client
 
 
@@ -195,6 +205,7 @@ def test_an_id_used_twice_within_one_batch_for_different_facts_is_409_too(
 @sqlite_only
 def test_ingested_facts_reach_the_live_state(client: TestClient, worker: dict[str, str]) -> None:
     post_facts(client, worker, [registered("WP1")])
+    sign_in(client, "supervisor")  # the state is for people; the worker only writes
 
     deadline = time.monotonic() + 10.0
     while time.monotonic() < deadline:

@@ -1,0 +1,195 @@
+"""The role matrix: every route of the API against everyone who might call it.
+
+``ROUTES`` holds, for each route of ``create_app``, the answer designed for an anonymous
+caller, a user of each role (signed in by cookie, sending the session's CSRF token as a real
+page does) and the two kinds of machine (an ``ingest`` token, an ``export`` token). The app's
+routes are enumerated: a route missing from the table fails, so a new endpoint cannot ship
+without a rule, and a rule for a route that is gone fails too.
+
+``PERMISSIONS`` does the same for the rules of backend/api/roles.py themselves, on probe routes,
+so that permissions whose routes do not exist yet (commands, exports, administration) are held
+to their design already.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from fastapi import APIRouter, Depends, FastAPI
+from fastapi.routing import iter_route_contexts
+from fastapi.testclient import TestClient
+
+from backend.api.app import create_app
+from backend.api.roles import Permission, require
+from backend.sites import default_site
+from backend.store import open_store
+from backend.store.migrate import upgrade
+from backend.store.tokens import open_token_registry
+from backend.store.users import ROLES, open_user_registry
+from tests.support.accounts import FAST_ARGON2, PASSWORD, sign_in
+
+Endpoint = tuple[str, str]
+PRINCIPALS = ("anonymous", *ROLES, "worker", "exporter")
+TOKEN_SCOPES = {"worker": "ingest", "exporter": "export"}
+
+# fmt: off
+ROUTES: dict[Endpoint, tuple[int, ...]] = {
+    #                               anonymous viewer operator manager admin worker exporter
+    ("GET",    "/api/health"):           (200,  200,   200,    200,  200,  200,  200),
+    ("GET",    "/openapi.json"):         (200,  200,   200,    200,  200,  200,  200),
+    ("POST",   "/api/session"):          (200,  200,   200,    200,  200,  200,  200),
+    ("GET",    "/api/session"):          (401,  200,   200,    200,  200,  403,  403),
+    ("DELETE", "/api/session"):          (401,  204,   204,    204,  204,  403,  403),
+    ("GET",    "/api/state"):            (401,  200,   200,    200,  200,  403,  403),
+    ("GET",    "/api/events"):           (401,  200,   200,    200,  200,  403,  403),
+    ("POST",   "/api/ingest/facts"):     (401,  401,   401,    401,  401,  200,  403),
+    ("POST",   "/api/ingest/telemetry"): (401,  401,   401,    401,  401,  200,  403),
+}
+
+PERMISSIONS: dict[Permission, tuple[int, ...]] = {
+    #                          anonymous viewer operator manager admin worker exporter
+    Permission.READ:                (401,  200,   200,    200,  200,  403,  403),
+    Permission.OWN_SESSION:         (401,  200,   200,    200,  200,  403,  403),
+    Permission.COMMAND:             (401,  403,   200,    200,  200,  403,  403),
+    Permission.EXPORT:              (401,  403,   403,    200,  200,  403,  200),
+    Permission.ADMINISTER:          (401,  403,   403,    403,  200,  403,  403),
+    Permission.INGEST:              (401,  403,   403,    403,  403,  200,  403),
+}
+# fmt: on
+
+REQUESTS: dict[Endpoint, dict[str, Any]] = {
+    # Login is public: anyone may try, with somebody's right password here.
+    ("POST", "/api/session"): {"json": {"username": "login-check", "password": PASSWORD}},
+    ("POST", "/api/ingest/facts"): {"json": {"facts": []}},
+    ("POST", "/api/ingest/telemetry"): {"json": {"positions": []}},
+}
+"""What each route is sent, where an empty request would be refused as invalid."""
+
+
+def app_routes(app: FastAPI) -> set[Endpoint]:
+    found: set[Endpoint] = set()
+    for route in iter_route_contexts(app.routes):
+        path, methods = route.path, route.methods
+        # A mount or a websocket has no methods: the matrix has no way to call it yet.
+        assert path is not None, f"a route of unknown kind: {route!r}"
+        assert methods, f"a route of unknown kind: {route!r}"
+        found.update((method, path) for method in methods if method != "HEAD")
+    return found
+
+
+class Callers:
+    """Everyone the matrix calls as, on one app: fresh clients, signed in as they need."""
+
+    def __init__(self, app: FastAPI, secrets: dict[str, str]) -> None:
+        self.app, self.secrets = app, secrets
+
+    def client(self, principal: str) -> tuple[TestClient, dict[str, str]]:
+        client = TestClient(self.app)
+        if principal in ROLES:
+            return client, sign_in(client, principal)
+        if principal in TOKEN_SCOPES:
+            return client, {"Authorization": f"Bearer {self.secrets[principal]}"}
+        return client, {}
+
+
+@pytest.fixture(scope="module")
+def database_url(tmp_path_factory: pytest.TempPathFactory) -> str:
+    url = f"sqlite:///{tmp_path_factory.mktemp('matrix') / 'matrix.db'}"
+    upgrade(url)
+    return url
+
+
+@pytest.fixture(scope="module")
+def apps(database_url: str) -> Iterator[tuple[FastAPI, FastAPI, dict[str, str]]]:
+    """The app as shipped, the same app with one probe route per permission, token secrets."""
+    with (
+        open_store(database_url) as store,
+        open_token_registry(database_url) as tokens,
+        open_user_registry(database_url, hasher=FAST_ARGON2) as users,
+    ):
+        for role in ROLES:
+            users.add(role, role, PASSWORD)
+        users.add("login-check", "viewer", PASSWORD)
+        secrets = {
+            principal: tokens.create(principal, [scope]).secret
+            for principal, scope in TOKEN_SCOPES.items()
+        }
+        shipped = create_app(store, default_site(), tokens=tokens, users=users)
+        probed = create_app(store, default_site(), tokens=tokens, users=users)
+        probed.include_router(probe_router())
+        with TestClient(shipped), TestClient(probed):  # run both apps' lifespans
+            yield shipped, probed, secrets
+
+
+def probe_router() -> APIRouter:
+    router = APIRouter(prefix="/probe")
+    for permission in Permission:
+
+        def done() -> dict[str, str]:
+            return {"done": "yes"}
+
+        router.add_api_route(
+            f"/{permission.value}",
+            done,
+            methods=["POST"],
+            dependencies=[Depends(require(permission))],
+            name=f"probe-{permission.value}",
+        )
+    return router
+
+
+def test_every_route_of_the_app_has_a_row_in_the_matrix(
+    apps: tuple[FastAPI, FastAPI, dict[str, str]],
+) -> None:
+    shipped, _, _ = apps
+    routes = app_routes(shipped)
+
+    missing = sorted(routes - set(ROUTES))
+    gone = sorted(set(ROUTES) - routes)
+
+    assert not missing, f"routes without a rule in ROUTES: {missing}"
+    assert not gone, f"ROUTES has rows for routes the app no longer has: {gone}"
+
+
+def test_a_new_route_without_a_rule_would_be_caught(
+    apps: tuple[FastAPI, FastAPI, dict[str, str]],
+) -> None:
+    _, probed, _ = apps
+
+    assert {("POST", f"/probe/{p.value}") for p in Permission} <= app_routes(probed) - set(ROUTES)
+
+
+def test_every_permission_has_a_row_in_the_matrix() -> None:
+    assert set(PERMISSIONS) == set(Permission)
+
+
+@pytest.mark.parametrize("principal", PRINCIPALS)
+@pytest.mark.parametrize("endpoint", list(ROUTES), ids=" ".join)
+def test_each_route_answers_each_caller_as_designed(
+    apps: tuple[FastAPI, FastAPI, dict[str, str]], endpoint: Endpoint, principal: str
+) -> None:
+    shipped, _, secrets = apps
+    client, headers = Callers(shipped, secrets).client(principal)
+    method, path = endpoint
+
+    answer = client.request(method, path, headers=headers, **REQUESTS.get(endpoint, {}))
+
+    expected = ROUTES[endpoint][PRINCIPALS.index(principal)]
+    assert answer.status_code == expected, answer.text
+    if expected == 401:
+        assert "www-authenticate" in answer.headers
+
+
+@pytest.mark.parametrize("principal", PRINCIPALS)
+@pytest.mark.parametrize("permission", list(PERMISSIONS), ids=str)
+def test_each_permission_is_granted_as_designed(
+    apps: tuple[FastAPI, FastAPI, dict[str, str]], permission: Permission, principal: str
+) -> None:
+    _, probed, secrets = apps
+    client, headers = Callers(probed, secrets).client(principal)
+
+    answer = client.post(f"/probe/{permission.value}", headers=headers)
+
+    assert answer.status_code == PERMISSIONS[permission][PRINCIPALS.index(principal)], answer.text
