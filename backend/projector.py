@@ -16,8 +16,8 @@ import logging
 import threading
 from datetime import datetime, timedelta
 
-from backend.domain.events import CranePosition
-from backend.domain.fsm import ShopState
+from backend.domain.events import CranePosition, DerivedEvent
+from backend.domain.fsm import Rejected, ShopState, apply
 from backend.domain.projection import FoldKey, Projection, fold, overlay_positions
 from backend.domain.site import Site
 from backend.store.base import EventStore, StoredFact
@@ -50,6 +50,11 @@ class LiveProjector:
             total += len(entries)
 
     def _fold_batch(self, entries: list[StoredFact]) -> None:
+        # catch_up runs in the follower thread and in request threads (a command folds up to
+        # the head before it checks): a batch read before another thread folded it is skipped.
+        entries = [entry for entry in entries if entry.position > self.position]
+        if not entries:
+            return
         ordered = sorted(entries, key=lambda e: (e.fact.time, e.position))
         last = self.projection.last_key
         first_key: FoldKey = (ordered[0].fact.time, ordered[0].position)
@@ -80,13 +85,54 @@ class LiveProjector:
 
     # -- answering ------------------------------------------------------------------------
 
+    def folded(self) -> tuple[ShopState, int]:
+        """A copy of the folded state (no telemetry overlay) and the last log position in it:
+        what a command is checked against and appended after."""
+        with self._lock:
+            return self.projection.state.copy(), self.position
+
+    def derived_since(self, after: int, upto: int) -> list[tuple[StoredFact, list[DerivedEvent]]]:
+        """Each fact at a position in (``after``, ``upto``] with the events it derives, in
+        position order.
+
+        A fact's derived events depend on the facts folded before it in time order, old ones
+        included, so this folds again from the latest snapshot before the earliest of them.
+        """
+        entries = self.store.read_entries(after, max(upto - after, 0))
+        if not entries:
+            return []
+        earliest = min(entry.fact.time for entry in entries)
+        with self._lock:
+            # Times are whole milliseconds: a snapshot at or before earliest - 1 ms folded
+            # none of the facts asked about.
+            snapshot, key = self.projection.snapshot_at(earliest - timedelta(milliseconds=1))
+        start = key[0] if key is not None else None
+        found: dict[int, tuple[StoredFact, list[DerivedEvent]]] = {}
+        for entry in self.store.iter_between(start, None):
+            if entry.position > upto or (
+                key is not None and (entry.fact.time, entry.position) <= key
+            ):
+                continue
+            try:
+                derived = apply(snapshot, entry.fact, self.site)
+            except Rejected:
+                derived = []
+            if entry.position > after:
+                found[entry.position] = (entry, derived)
+        return [found[position] for position in sorted(found)]
+
     def current(self) -> ShopState:
         """The folded state with each crane at its latest (fresh) telemetry position."""
+        return self.view()[0]
+
+    def view(self) -> tuple[ShopState, int]:
+        """``current()`` and the last log position folded into it (a command's ``based_on``)."""
         with self._lock:
             folded_at = self.projection.state.at
         positions = self._latest_positions(None, folded_at)  # store I/O: outside the lock
         with self._lock:
-            return overlay_positions(self.projection.state, positions)  # returns a copy
+            # overlay_positions returns a copy
+            return overlay_positions(self.projection.state, positions), self.position
 
     def state_at(self, at: datetime) -> ShopState:
         """The state at a past (or future) instant: time travel."""

@@ -15,6 +15,8 @@ import pytest
 import sqlalchemy as sa
 from sqlalchemy.pool import NullPool
 
+pytest_plugins = ["tests.support.databases"]
+
 PG_URL_VARIABLE = "FORGETRACE_TEST_PG_URL"
 _HOW_TO_START = (
     "start the test server with `url=$(scripts/postgres-test-server.sh start)` and run "

@@ -3,23 +3,24 @@
 The projector follows the store in a background thread for the app's lifetime; the routes only
 read from it. Workers write through the ingest router (``backend.api.ingest``), authorised by
 the API tokens of ``tokens``; people sign in through ``backend.api.sessions`` as the users of
-``users``. Every other route says which permission it needs (``backend.api.roles``), and every
-response carries the security headers of ``backend.api.headers``. A store that cannot be
-reached answers 503 on every route, so a worker knows to spool and retry. Nothing is built at
-import time.
+``users``; operators' commands go through ``backend.api.commands``. Every other route says
+which permission it needs (``backend.api.roles``), and every response carries the security
+headers of ``backend.api.headers``. A store that cannot be reached answers 503 on every route,
+so a worker knows to spool and retry. Nothing is built at import time.
 """
 
 from __future__ import annotations
 
 import threading
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Annotated
 
 from fastapi import Depends, FastAPI, HTTPException, Query, Request, status
 from fastapi.responses import JSONResponse
 
+from backend.api.commands import commands_router
 from backend.api.headers import SecurityHeaders
 from backend.api.ingest import ingest_router
 from backend.api.login_limit import LoginLimiter
@@ -46,12 +47,14 @@ def create_app(
     tokens: TokenRegistry | None = None,
     users: UserRegistry | None = None,
     login_limiter: LoginLimiter | None = None,
+    clock: Callable[[], datetime] | None = None,
 ) -> FastAPI:
     """The API over ``store``.
 
     Without ``tokens`` no API token exists and ingest answers 401; without ``users`` nobody
     can sign in, and every route but health answers 401. ``login_limiter`` (default: the
     standard limits on the monotonic clock) counts failed logins; tests pass their own clock.
+    ``clock`` (default: the system's UTC clock) times operators' commands.
     """
     projector = LiveProjector(store, site, snapshot_every=snapshot_every)
     stop = threading.Event()
@@ -83,6 +86,7 @@ def create_app(
     app.add_exception_handler(SchemaNotReady, _store_unavailable)
     app.include_router(sessions_router(users, login_limiter or LoginLimiter()))
     app.include_router(ingest_router(store, tokens))
+    app.include_router(commands_router(store, projector, site, clock or _utc_now))
     readers = [Depends(require(Permission.READ))]
 
     @app.get("/api/health", response_model=Health, tags=["system"])
@@ -98,14 +102,16 @@ def create_app(
         ] = None,
     ) -> StateView:
         if at is None:
-            view = state_json(projector.current(), site)
-            return StateView.model_validate({**view, "live": True})
+            current, position = projector.view()
+            view = state_json(current, site)
+            return StateView.model_validate({**view, "live": True, "position": position})
         try:
             moment = normalize(at)
         except ValueError as exc:
             raise HTTPException(status_code=422, detail=f"at: {exc}") from exc
+        position = projector.position  # read first: the state shown folds at least this much
         view = state_json(projector.state_at(moment), site)
-        return StateView.model_validate({**view, "live": False})
+        return StateView.model_validate({**view, "live": False, "position": position})
 
     @app.get("/api/events", response_model=EventPage, tags=["events"], dependencies=readers)
     def events(
@@ -118,6 +124,10 @@ def create_app(
         return EventPage(events=page, next_after=next_after, head=store.head())
 
     return app
+
+
+def _utc_now() -> datetime:
+    return datetime.now(UTC)
 
 
 async def _store_unavailable(request: Request, exc: Exception) -> JSONResponse:

@@ -36,6 +36,9 @@ class StateView(BaseModel):
 
     at: str | None
     live: bool
+    position: int = Field(
+        description="The last log position folded into this state: a command's `based_on`."
+    )
     cranes: dict[str, CraneView]
     workpieces: dict[str, WorkpieceView]
 

@@ -113,6 +113,7 @@ class WorkpieceRegistered(_Fact):
     by: str | None = Field(
         default=None, max_length=64, description="User or feed that registered it."
     )
+    reason: str | None = Field(default=None, max_length=500, description="An operator's reason.")
 
 
 class WorkpieceDispatched(_Fact):
@@ -121,6 +122,7 @@ class WorkpieceDispatched(_Fact):
     type: Literal["WorkpieceDispatched"] = "WorkpieceDispatched"
     workpiece: EntityId
     by: str | None = Field(default=None, max_length=64)
+    reason: str | None = Field(default=None, max_length=500, description="An operator's reason.")
 
 
 class CraneFailed(_Fact):

@@ -12,7 +12,6 @@ import logging
 import time
 from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -24,11 +23,11 @@ from backend.api.ingest import MAX_BATCH_ITEMS, ingest_router
 from backend.domain.events import ActivityObserved, CranePosition, WorkpieceRegistered
 from backend.domain.timestamps import format_time
 from backend.sites import default_site
-from backend.store import EventStore, open_store
-from backend.store.migrate import upgrade
+from backend.store import EventStore
 from backend.store.tokens import TokenRegistry, open_token_registry
 from backend.store.users import UserRegistry, open_user_registry
 from tests.support.accounts import FAST_ARGON2, PASSWORD, sign_in
+from tests.support.databases import sqlite_only
 
 T0 = datetime(2024, 10, 1, 6, 0, tzinfo=UTC)
 Json = dict[str, Any]
@@ -64,32 +63,6 @@ def registered(workpiece: str, seconds: float = 0.0) -> Json:
 
 def position(seconds: float, crane: str = "crane-1", x: float = 20_000.0) -> Json:
     return {"crane": crane, "time": at(seconds), "x": x, "y": 8_000.0, "z": 7_000.0}
-
-
-@pytest.fixture(params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
-def engine_name(request: pytest.FixtureRequest) -> str:
-    name: str = request.param
-    return name
-
-
-sqlite_only = pytest.mark.parametrize("engine_name", ["sqlite"])
-"""For what the API decides before the store is asked (validation, tokens): one engine is enough."""
-
-
-@pytest.fixture
-def database_url(engine_name: str, request: pytest.FixtureRequest, tmp_path: Path) -> str:
-    """A migrated database of this test's own."""
-    url = f"sqlite:///{tmp_path}/ingest.db"
-    if engine_name == "postgres":
-        url = request.getfixturevalue("postgres_url")
-    upgrade(url)
-    return url
-
-
-@pytest.fixture
-def store(database_url: str) -> Iterator[EventStore]:
-    with open_store(database_url) as opened:
-        yield opened
 
 
 @pytest.fixture

@@ -7,13 +7,14 @@ routes are enumerated: a route missing from the table fails, so a new endpoint c
 without a rule, and a rule for a route that is gone fails too.
 
 ``PERMISSIONS`` does the same for the rules of backend/api/roles.py themselves, on probe routes,
-so that permissions whose routes do not exist yet (commands, exports, administration) are held
+so that permissions whose routes do not exist yet (exports, administration) are held
 to their design already.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator
+from datetime import UTC, datetime
 from typing import Any
 
 import pytest
@@ -23,6 +24,7 @@ from fastapi.testclient import TestClient
 
 from backend.api.app import create_app
 from backend.api.roles import Permission, require
+from backend.domain.events import CraneFailed, Fact, WorkpieceRegistered
 from backend.sites import default_site
 from backend.store import open_store
 from backend.store.migrate import upgrade
@@ -31,6 +33,7 @@ from backend.store.users import ROLES, open_user_registry
 from tests.support.accounts import FAST_ARGON2, PASSWORD, sign_in
 
 Endpoint = tuple[str, str]
+SEEDED_AT = datetime(2024, 10, 1, 6, 0, tzinfo=UTC)
 PRINCIPALS = ("anonymous", *ROLES, "worker", "exporter")
 TOKEN_SCOPES = {"worker": "ingest", "exporter": "export"}
 
@@ -46,6 +49,13 @@ ROUTES: dict[Endpoint, tuple[int, ...]] = {
     ("GET",    "/api/events"):           (401,  200,   200,    200,  200,  403,  403),
     ("POST",   "/api/ingest/facts"):     (401,  401,   401,    401,  401,  200,  403),
     ("POST",   "/api/ingest/telemetry"): (401,  401,   401,    401,  401,  200,  403),
+    # Commands answer 409 to whoever may send them: SEEDS makes each one refused by the FSM,
+    # so the answer does not depend on which caller the matrix tries first.
+    ("POST",   "/api/commands/register"):  (401, 403,  409,    409,  409,  403,  403),
+    ("POST",   "/api/commands/dispatch"):  (401, 403,  409,    409,  409,  403,  403),
+    ("POST",   "/api/commands/fail"):      (401, 403,  409,    409,  409,  403,  403),
+    ("POST",   "/api/commands/recover"):   (401, 403,  409,    409,  409,  403,  403),
+    ("GET",    "/api/cranes/{crane}/suggestions"): (401, 200, 200, 200, 200, 403,  403),
 }
 
 PERMISSIONS: dict[Permission, tuple[int, ...]] = {
@@ -64,8 +74,30 @@ REQUESTS: dict[Endpoint, dict[str, Any]] = {
     ("POST", "/api/session"): {"json": {"username": "login-check", "password": PASSWORD}},
     ("POST", "/api/ingest/facts"): {"json": {"facts": []}},
     ("POST", "/api/ingest/telemetry"): {"json": {"positions": []}},
+    ("POST", "/api/commands/register"): {
+        "json": {"workpiece": "WP-M1", "x": 1_000.0, "y": 1_000.0, "reason": "r", "based_on": 2}
+    },
+    ("POST", "/api/commands/dispatch"): {
+        "json": {"workpiece": "WP-none", "reason": "r", "based_on": 2}
+    },
+    ("POST", "/api/commands/fail"): {"json": {"crane": "crane-2", "reason": "r", "based_on": 2}},
+    ("POST", "/api/commands/recover"): {
+        "json": {"crane": "crane-1", "to": "idle", "reason": "r", "based_on": 2}
+    },
 }
 """What each route is sent, where an empty request would be refused as invalid."""
+
+PATHS: dict[Endpoint, str] = {
+    ("GET", "/api/cranes/{crane}/suggestions"): "/api/cranes/crane-2/suggestions",
+}
+"""The path each route with parameters is called at."""
+
+SEEDS: list[Fact] = [
+    WorkpieceRegistered(time=SEEDED_AT, workpiece="WP-M1", x=1_000.0, y=1_000.0),
+    CraneFailed(time=SEEDED_AT, crane="crane-2", reason="the matrix needs a crane in Error"),
+]
+"""The log the matrix runs on: WP-M1 is registered (registering it again is refused), crane-2
+is in Error (failing it again is refused), crane-1 is Idle (recovering it is refused)."""
 
 
 def app_routes(app: FastAPI) -> set[Endpoint]:
@@ -116,6 +148,7 @@ def apps(database_url: str) -> Iterator[tuple[FastAPI, FastAPI, dict[str, str]]]
             principal: tokens.create(principal, [scope]).secret
             for principal, scope in TOKEN_SCOPES.items()
         }
+        store.append(SEEDS)
         shipped = create_app(store, default_site(), tokens=tokens, users=users)
         probed = create_app(store, default_site(), tokens=tokens, users=users)
         probed.include_router(probe_router())
@@ -174,7 +207,8 @@ def test_each_route_answers_each_caller_as_designed(
     client, headers = Callers(shipped, secrets).client(principal)
     method, path = endpoint
 
-    answer = client.request(method, path, headers=headers, **REQUESTS.get(endpoint, {}))
+    url = PATHS.get(endpoint, path)
+    answer = client.request(method, url, headers=headers, **REQUESTS.get(endpoint, {}))
 
     expected = ROUTES[endpoint][PRINCIPALS.index(principal)]
     assert answer.status_code == expected, answer.text
