@@ -16,7 +16,7 @@ import logging
 import threading
 from datetime import datetime, timedelta
 
-from backend.domain.events import CranePosition, DerivedEvent
+from backend.domain.events import CranePosition, DerivedEvent, WorkpieceRegistered
 from backend.domain.fsm import Rejected, ShopState, apply
 from backend.domain.projection import FoldKey, Projection, fold, overlay_positions
 from backend.domain.site import Site
@@ -36,6 +36,8 @@ class LiveProjector:
         self.projection = Projection(site, snapshot_every=snapshot_every)
         self.position = 0
         """The last log position folded."""
+        self._registered: dict[str, datetime] = {}
+        """Each workpiece's earliest registration time: where its history starts."""
         self._lock = threading.Lock()
 
     def catch_up(self, batch: int = 5_000) -> int:
@@ -65,11 +67,20 @@ class LiveProjector:
             for entry in self.store.iter_between(start, None):
                 key = (entry.fact.time, entry.position)
                 if entry.position <= upto and (since is None or key > since):
-                    self.projection.apply(entry.fact, entry.position)
+                    self._apply(entry)
         else:
             for entry in ordered:
-                self.projection.apply(entry.fact, entry.position)
+                self._apply(entry)
         self.position = upto
+
+    def _apply(self, entry: StoredFact) -> None:
+        self.projection.apply(entry.fact, entry.position)
+        fact = entry.fact
+        if isinstance(fact, WorkpieceRegistered):
+            # Facts are never removed, so the earliest time seen stays right across rewinds.
+            known = self._registered.get(fact.workpiece)
+            if known is None or fact.time < known:
+                self._registered[fact.workpiece] = fact.time
 
     def follow(self, stop: threading.Event, poll_s: float = 1.0) -> None:
         """Fold new facts as they commit, until ``stop`` is set or the store closes."""
@@ -120,6 +131,58 @@ class LiveProjector:
             if entry.position > after:
                 found[entry.position] = (entry, derived)
         return [found[position] for position in sorted(found)]
+
+    def derive_window(
+        self, start: datetime | None, end: datetime | None, upto: int | None = None
+    ) -> list[tuple[StoredFact, list[DerivedEvent]]]:
+        """Each fact with ``start <= time <= end`` and position at most ``upto`` (default: the
+        folded position), in fold order, with the events it derives on the log up to ``upto``.
+
+        Folds from the latest snapshot before ``start``: the cost is the facts in the window
+        plus at most one snapshot interval, not the log. Facts later than ``end`` cannot change
+        what an earlier one derives (they fold after it), so the fold stops there.
+        """
+        with self._lock:
+            basis = self.position if upto is None else upto
+            if start is None:
+                snapshot, key = ShopState.initial(self.site), None
+            else:
+                # Times are whole milliseconds: a snapshot at or before start - 1 ms folded
+                # none of the window's facts.
+                snapshot, key = self.projection.snapshot_at(start - timedelta(milliseconds=1))
+        found: list[tuple[StoredFact, list[DerivedEvent]]] = []
+        for entry in self.store.iter_between(key[0] if key is not None else None, end):
+            if entry.position > basis or (
+                key is not None and (entry.fact.time, entry.position) <= key
+            ):
+                continue
+            try:
+                derived = apply(snapshot, entry.fact, self.site)
+            except Rejected:
+                derived = []
+            if start is None or entry.fact.time >= start:
+                found.append((entry, derived))
+        return found
+
+    def derived_of(self, entries: list[StoredFact]) -> dict[int, list[DerivedEvent]]:
+        """The events each of ``entries`` derives, by position, on the log up to the later of
+        the folded position and the entries' own (a page read from the store may be ahead of
+        the projection by a few facts)."""
+        if not entries:
+            return {}
+        wanted = {entry.position for entry in entries}
+        upto = max(self.position, max(wanted))
+        window = self.derive_window(
+            min(entry.fact.time for entry in entries),
+            max(entry.fact.time for entry in entries),
+            upto,
+        )
+        return {entry.position: derived for entry, derived in window if entry.position in wanted}
+
+    def registered_at(self, workpiece: str) -> datetime | None:
+        """When ``workpiece`` was first registered, among the facts folded; None if never."""
+        with self._lock:
+            return self._registered.get(workpiece)
 
     def current(self) -> ShopState:
         """The folded state with each crane at its latest (fresh) telemetry position."""

@@ -3,9 +3,11 @@
 The projector follows the store in a background thread for the app's lifetime; the routes only
 read from it. Workers write through the ingest router (``backend.api.ingest``), authorised by
 the API tokens of ``tokens``; people sign in through ``backend.api.sessions`` as the users of
-``users``; operators' commands go through ``backend.api.commands``. Every other route says
-which permission it needs (``backend.api.roles``), and every response carries the security
-headers of ``backend.api.headers``. A store that cannot be reached answers 503 on every route,
+``users``; operators' commands go through ``backend.api.commands``; the log, workpiece histories
+and crane trajectories through ``backend.api.history``; the live stream (SSE) through
+``backend.api.live``. Every other route says which permission it needs
+(``backend.api.roles``), and every response carries the security headers of
+``backend.api.headers``. A store that cannot be reached answers 503 on every route,
 so a worker knows to spool and retry. Nothing is built at import time.
 """
 
@@ -20,12 +22,16 @@ from typing import Annotated
 from fastapi import Depends, FastAPI, HTTPException, Query, Request, status
 from fastapi.responses import JSONResponse
 
+from backend.api.analytics import analytics_router
 from backend.api.commands import commands_router
+from backend.api.exports import exports_router
 from backend.api.headers import SecurityHeaders
+from backend.api.history import history_router
 from backend.api.ingest import ingest_router
+from backend.api.live import LiveStream, live_router
 from backend.api.login_limit import LoginLimiter
 from backend.api.roles import Permission, require
-from backend.api.schemas import EventPage, Health, LoggedFact, StateView
+from backend.api.schemas import Health, StateView
 from backend.api.sessions import sessions_router
 from backend.domain.projection import state_json
 from backend.domain.site import Site
@@ -87,6 +93,12 @@ def create_app(
     app.include_router(sessions_router(users, login_limiter or LoginLimiter()))
     app.include_router(ingest_router(store, tokens))
     app.include_router(commands_router(store, projector, site, clock or _utc_now))
+    app.include_router(history_router(store, projector, site))
+    live = LiveStream(store, projector, site)
+    app.state.live = live  # a server shutting down ends its streams (backend.api.serving)
+    app.include_router(live_router(store, live))
+    app.include_router(analytics_router(store, projector, site, clock or _utc_now))
+    app.include_router(exports_router(store, projector, site, clock or _utc_now))
     readers = [Depends(require(Permission.READ))]
 
     @app.get("/api/health", response_model=Health, tags=["system"])
@@ -112,16 +124,6 @@ def create_app(
         position = projector.position  # read first: the state shown folds at least this much
         view = state_json(projector.state_at(moment), site)
         return StateView.model_validate({**view, "live": False, "position": position})
-
-    @app.get("/api/events", response_model=EventPage, tags=["events"], dependencies=readers)
-    def events(
-        after: Annotated[int, Query(ge=0, description="Return facts after this position.")] = 0,
-        limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-    ) -> EventPage:
-        entries = store.read_entries(after, limit)
-        page = [LoggedFact(position=e.position, fact=e.fact.to_json()) for e in entries]
-        next_after = entries[-1].position if entries else after
-        return EventPage(events=page, next_after=next_after, head=store.head())
 
     return app
 

@@ -46,11 +46,22 @@ class StateView(BaseModel):
 class LoggedFact(BaseModel):
     position: int
     fact: dict[str, Any] = Field(description="The recorded fact in its interchange JSON form.")
+    derived: list[dict[str, Any]] = Field(
+        default_factory=list,
+        description="The derived events (Table 1) the fact produces on the log as it stands.",
+    )
 
 
 class EventPage(BaseModel):
     events: list[LoggedFact]
-    next_after: int = Field(description="Pass as `after` to read the next page.")
+    next_after: int = Field(
+        description="The last position this page looked at: pass as `after` to read on."
+    )
+    next: str | None = Field(
+        default=None,
+        description="Opaque cursor of the next page (same filters); null once the page "
+        "reached the log's head.",
+    )
     head: int
 
 

@@ -34,9 +34,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def run(args: argparse.Namespace) -> int:
-    import uvicorn
-
     from backend.api.app import create_app
+    from backend.api.serving import serve
     from backend.cli.common import fail
     from backend.demo.accounts import demo_accounts
     from backend.demo.feeder import DemoFeeder
@@ -84,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     for name, password in passwords.items():
         print(f"  {name:<9} {password}", flush=True)
     try:
-        uvicorn.run(app, host="127.0.0.1", port=args.port, log_level="warning")
+        serve(app, host="127.0.0.1", port=args.port, log_level="warning")
     finally:
         stop.set()
         feed.join(timeout=5)

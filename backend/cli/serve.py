@@ -16,9 +16,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def run(args: argparse.Namespace) -> int:
-    import uvicorn
-
     from backend.api.app import create_app
+    from backend.api.serving import serve
     from backend.store import open_store
     from backend.store.migrate import upgrade
     from backend.store.tokens import open_token_registry
@@ -41,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
         store, site, snapshot_every=settings.snapshot_every, tokens=tokens, users=users
     )
     try:
-        uvicorn.run(app, host=args.host, port=args.port, log_level="info")
+        serve(app, host=args.host, port=args.port, log_level="info")
     finally:
         users.close()
         tokens.close()

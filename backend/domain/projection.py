@@ -25,6 +25,7 @@ from typing import Any
 from backend.domain.events import CranePosition, DerivedEvent, Fact
 from backend.domain.fsm import Rejected, ShopState, apply
 from backend.domain.site import Site
+from backend.domain.state import CraneState, WorkpieceState
 from backend.domain.timestamps import format_time
 
 FoldKey = tuple[datetime, int]
@@ -169,30 +170,38 @@ class Projection:
 _MAX_SEQ = 2**63
 
 
+def crane_json(crane: CraneState) -> dict[str, Any]:
+    """One crane as the "Replay state" of DESIGN.md shows it."""
+    return {
+        "state": crane.status,
+        "workpiece": crane.workpiece,
+        "x": crane.x,
+        "y": crane.y,
+        "z": crane.z,
+    }
+
+
+def workpiece_json(piece: WorkpieceState, site: Site) -> dict[str, Any]:
+    """One workpiece as the "Replay state" of DESIGN.md shows it, with its region."""
+    region = site.region_at(piece.x, piece.y)
+    return {
+        "state": piece.status,
+        "crane": piece.crane,
+        "x": piece.x,
+        "y": piece.y,
+        "z": piece.z,
+        "region": region.name if region is not None else None,
+    }
+
+
 def state_json(state: ShopState, site: Site, at: datetime | None = None) -> dict[str, Any]:
     """The "Replay state" of DESIGN.md: what ``forgetrace replay`` prints."""
     moment = at if at is not None else state.at
-    cranes = {
-        crane_id: {
-            "state": crane.status,
-            "workpiece": crane.workpiece,
-            "x": crane.x,
-            "y": crane.y,
-            "z": crane.z,
-        }
-        for crane_id, crane in sorted(state.cranes.items())
+    cranes = {crane_id: crane_json(crane) for crane_id, crane in sorted(state.cranes.items())}
+    workpieces = {
+        piece_id: workpiece_json(piece, site)
+        for piece_id, piece in sorted(state.workpieces.items())
     }
-    workpieces = {}
-    for piece_id, piece in sorted(state.workpieces.items()):
-        region = site.region_at(piece.x, piece.y)
-        workpieces[piece_id] = {
-            "state": piece.status,
-            "crane": piece.crane,
-            "x": piece.x,
-            "y": piece.y,
-            "z": piece.z,
-            "region": region.name if region is not None else None,
-        }
     return {
         "at": format_time(moment) if moment is not None else None,
         "cranes": cranes,

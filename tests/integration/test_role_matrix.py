@@ -56,6 +56,18 @@ ROUTES: dict[Endpoint, tuple[int, ...]] = {
     ("POST",   "/api/commands/fail"):      (401, 403,  409,    409,  409,  403,  403),
     ("POST",   "/api/commands/recover"):   (401, 403,  409,    409,  409,  403,  403),
     ("GET",    "/api/cranes/{crane}/suggestions"): (401, 200, 200, 200, 200, 403,  403),
+    ("GET",    "/api/workpieces/{workpiece}/history"): (401, 200, 200, 200, 200, 403, 403),
+    ("GET",    "/api/cranes/{crane}/trajectory"):  (401, 200,  200,    200,  200,  403,  403),
+    ("GET",    "/api/live"):                       (401, 200,  200,    200,  200,  403,  403),
+    ("GET",    "/api/analytics/residences"):   (401, 200,  200,    200,  200,  403,  403),
+    ("GET",    "/api/analytics/utilization"):  (401, 200,  200,    200,  200,  403,  403),
+    # Exports: managers and admins, and a script with an `export` token; never a viewer.
+    ("GET",    "/api/exports/utilization.csv"):  (401, 403, 403,   200,  200,  403,  200),
+    ("GET",    "/api/exports/utilization.xlsx"): (401, 403, 403,   200,  200,  403,  200),
+    ("GET",    "/api/exports/utilization.pdf"):  (401, 403, 403,   200,  200,  403,  200),
+    ("GET",    "/api/exports/residences.csv"):   (401, 403, 403,   200,  200,  403,  200),
+    ("GET",    "/api/exports/residences.xlsx"):  (401, 403, 403,   200,  200,  403,  200),
+    ("GET",    "/api/exports/residences.pdf"):   (401, 403, 403,   200,  200,  403,  200),
 }
 
 PERMISSIONS: dict[Permission, tuple[int, ...]] = {
@@ -89,6 +101,8 @@ REQUESTS: dict[Endpoint, dict[str, Any]] = {
 
 PATHS: dict[Endpoint, str] = {
     ("GET", "/api/cranes/{crane}/suggestions"): "/api/cranes/crane-2/suggestions",
+    ("GET", "/api/workpieces/{workpiece}/history"): "/api/workpieces/WP-M1/history",
+    ("GET", "/api/cranes/{crane}/trajectory"): "/api/cranes/crane-1/trajectory",
 }
 """The path each route with parameters is called at."""
 
@@ -150,6 +164,8 @@ def apps(database_url: str) -> Iterator[tuple[FastAPI, FastAPI, dict[str, str]]]
         }
         store.append(SEEDS)
         shipped = create_app(store, default_site(), tokens=tokens, users=users)
+        # The live stream ends at once here: the matrix reads whole answers.
+        shipped.state.live.max_stream_s = 0.0
         probed = create_app(store, default_site(), tokens=tokens, users=users)
         probed.include_router(probe_router())
         with TestClient(shipped), TestClient(probed):  # run both apps' lifespans

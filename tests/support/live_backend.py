@@ -13,11 +13,14 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
 import uvicorn
+from fastapi import FastAPI
 
 from backend.api.app import create_app
+from backend.api.serving import ApiServer
 from backend.domain.site import Site
 from backend.store import EventStore
 from backend.store.tokens import TokenRegistry, open_token_registry
+from backend.store.users import UserRegistry
 from tests.support.redis_server import free_port
 
 
@@ -30,15 +33,26 @@ def wait_until(condition: Callable[[], bool], what: str, deadline_s: float = 30.
 
 
 class LiveBackend:
-    def __init__(self, store: EventStore, tokens: TokenRegistry, site: Site) -> None:
-        self.store, self.tokens, self.site = store, tokens, site
+    def __init__(
+        self,
+        store: EventStore,
+        tokens: TokenRegistry | None,
+        site: Site,
+        users: UserRegistry | None = None,
+    ) -> None:
+        self.store, self.tokens, self.site, self.users = store, tokens, site, users
+        self.app: FastAPI | None = None
+        """The app being served, once started (tests tune its live stream)."""
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self._server: uvicorn.Server | None = None
         self._thread: threading.Thread | None = None
 
     def start(self) -> None:
-        app = create_app(self.store, self.site, snapshot_every=100, tokens=self.tokens)
+        app = create_app(
+            self.store, self.site, snapshot_every=100, tokens=self.tokens, users=self.users
+        )
+        self.app = app
         config = uvicorn.Config(
             app,
             host="127.0.0.1",
@@ -48,7 +62,8 @@ class LiveBackend:
             ws="none",
             lifespan="on",
         )
-        server = uvicorn.Server(config)
+        # ApiServer ends open live streams first: uvicorn would wait for them forever.
+        server = ApiServer(config, app.state.live)
         self._server = server
         self._thread = threading.Thread(target=server.run, name="uvicorn", daemon=True)
         self._thread.start()
