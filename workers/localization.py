@@ -28,6 +28,7 @@ docstring: identities come from the cranes' order along their rails, never from 
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -216,6 +217,8 @@ class FloorModel(Protocol):
     """A calibrated way from pixels of several cameras to the floorplan (module docstring)."""
 
     name: str
+    exact_at_height: bool
+    """Whether ``floor_at_height`` inverts the camera exactly at any height."""
 
     def locate(self, views: Sequence[View], z_range_mm: tuple[float, float]) -> FloorFix:
         """The 3-D position two or more views agree on, height kept inside ``z_range_mm``."""
@@ -230,6 +233,7 @@ class HomographyModel:
     """The paper's model: eq. 2 per view, eq. 3 for the height, the mean of the q_c for xy."""
 
     name = "homography"
+    exact_at_height = False
 
     def __init__(self, cameras: Sequence[Camera]) -> None:
         self._h = {c.id: c.homography_matrix for c in cameras}
@@ -255,6 +259,7 @@ class ProjectiveModel:
     """Each camera's 3x4 P: linear triangulation, exact inversion at a known height."""
 
     name = "projective"
+    exact_at_height = True
 
     def __init__(self, cameras: Sequence[Camera]) -> None:
         missing = [c.id for c in cameras if c.projection is None]
@@ -335,8 +340,14 @@ class AssociationSettings:
     sighting, little after a long absence or from a one-view guess."""
     motion_noise_mm: float = 500.0
     """How far a multi-view position may be off, for the motion cost."""
+    pixel_noise_px: float | None = 2.0
+    """A keypoint's typical error: with it, a one-view position's noise is worked out from its
+    view's geometry (``CraneLocalizer._spread``); None: the fixed noises below."""
+    travel_height_noise_mm: float = 1000.0
+    """How far the gripper may be from the site's travel height while the crane works."""
     held_height_noise_mm: float = 3000.0
-    """How far a one-view position at the last multi-view height may be off."""
+    """How far a one-view position at the last multi-view height (or the site's travel height
+    for the crane) may be off."""
     assumed_height_noise_mm: float | None = None
     """How far a one-view position at ``initial_height_mm`` (no fix yet) may be off; None: the
     floorplan's length (a ray at an assumed height can end anywhere along the yard)."""
@@ -391,6 +402,8 @@ class _Candidate:
     residual_mm: float | None
     quality: Quality
     cameras: tuple[str, ...]
+    spread_mm: float | None = None
+    """One view: how far its floor point moves for the pixel noise and the height's doubt."""
 
 
 @dataclass
@@ -449,9 +462,10 @@ class CraneLocalizer:
       z are the floor model's fix (eq. 3, or triangulation), ``residual_mm`` the views'
       disagreement, ``cameras`` those views.
     - ``single_view``: the views that saw it are of one role only (usually one camera). No
-      height is estimated: z is the crane's last multi-view height (or ``initial_height_mm``
-      before the first), and x, y are where the views put a point at that height (their mean;
-      for the paper's model eq. 2 at z). ``residual_mm`` is their disagreement when two views
+      height is estimated: z is the crane's last multi-view height (before the first, the
+      site's ``travel_height_mm`` for the crane, else ``initial_height_mm``), and x, y are
+      where the views put a point at that height (their mean; for the paper's model eq. 2 at
+      z). ``residual_mm`` is their disagreement when two views
       of one role saw it, else absent. x and y are then only as good as that assumed height, and
       are clamped to the floorplan (at a wrong height a far view can put it outside).
     - ``predicted``: no camera saw it this step; x, y, z are its last reported position, for
@@ -490,7 +504,14 @@ class CraneLocalizer:
         self._fixes: dict[str, _Position] = {}
         """Each crane's last multi-view fix: the height held for one view, continuity gates."""
         self._bindings: dict[tuple[str, int], _Binding] = {}
-        self._z_range = (0.0, float(self.site.floorplan.height_mm))
+        building = float(self.site.floorplan.height_mm)
+        self._z_ranges = {
+            c.id: (0.0, min(building, c.max_height_mm or building)) for c in self.site.cranes
+        }
+        """Per crane, the heights its gripper can be at (a fit outside is not this crane)."""
+        self._travel_heights = {
+            c.id: c.travel_height_mm for c in self.site.cranes if c.travel_height_mm is not None
+        }
         self.last_assignment: StepAssignment | None = None
 
     # ----------------------------------------------------------------------------------------
@@ -527,6 +548,8 @@ class CraneLocalizer:
                 candidate = group[1]
                 if candidate.quality == "multi_view":
                     noise = self.settings.motion_noise_mm
+                elif candidate.spread_mm is not None:
+                    noise = candidate.spread_mm
                 elif crane in self._fixes:
                     noise = self.settings.held_height_noise_mm
                 else:
@@ -701,7 +724,7 @@ class CraneLocalizer:
         if len(views) > 1:
             # Do the views see one point? The model's best fit says.
             try:
-                fix = self.model.locate(views, self._z_range)
+                fix = self.model.locate(views, self._z_ranges[crane])
             except (LocalizationError, np.linalg.LinAlgError):
                 return None
             if fix.residual_mm > settings.max_residual_mm:
@@ -709,8 +732,10 @@ class CraneLocalizer:
             # Views of one role can be nearly collinear (two longitudinal cameras facing each
             # other along the yard): any two of their rays then almost meet. Their fit counts
             # only at the height the crane is known to be at.
+            # (Before any fix, the site's travel height for the crane is that height.)
+            known = last_fix.z_mm if last_fix is not None else self._travel_heights.get(crane)
             if len(roles) == 1 and (
-                last_fix is None or abs(fix.z_mm - last_fix.z_mm) > settings.height_tolerance_mm
+                known is None or abs(fix.z_mm - known) > settings.height_tolerance_mm
             ):
                 return None
             cost += len(views) * fix.residual_mm
@@ -723,12 +748,16 @@ class CraneLocalizer:
                 return None
         else:
             # No height from views of one role: the last one (or the assumed one) holds.
-            z = last_fix.z_mm if last_fix is not None else settings.initial_height_mm
+            if last_fix is not None:
+                z = last_fix.z_mm
+            else:
+                z = self._travel_heights.get(crane, settings.initial_height_mm)
             try:
                 per_view = np.array([self.model.floor_at_height(v, z) for v in views])
             except np.linalg.LinAlgError:
                 return None
             x, y = (float(v) for v in per_view.mean(axis=0))
+            spread = self._spread(views, z, crane, last_fix, time)
             residual = (
                 float(np.sqrt(np.mean(np.sum((per_view - (x, y)) ** 2, axis=1))))
                 if len(views) > 1
@@ -758,7 +787,57 @@ class CraneLocalizer:
             prior = settings.rail_prior_cost_mm * abs(x - self._prior_x[crane]) / width
             cost += settings.first_sighting_cost_mm + prior
         cameras = tuple(sorted(o.camera_id for o in group))
-        return _Candidate(cost, x, y, z, residual, quality, cameras)
+        return _Candidate(
+            cost, x, y, z, residual, quality, cameras, spread if quality == "single_view" else None
+        )
+
+    def _spread(
+        self,
+        views: Sequence[View],
+        z: float,
+        crane: str,
+        last_fix: _Position | None,
+        time: datetime,
+    ) -> float | None:
+        """How far a one-view floor point may be off: the floor distance its pixel noise and
+        the doubt about its height move it, in the best of the views (a far longitudinal view
+        puts a crane anywhere along a few metres of the yard; a near one within centimetres).
+        None where the settings give no pixel noise (the fixed noise then holds)."""
+        settings = self.settings
+        assert self.model is not None
+        if settings.pixel_noise_px is None or not self.model.exact_at_height:
+            # the paper's eq. 2 is biased above the floor by more than a pixel's spread: its
+            # one-view positions keep the fixed noise
+            return None
+        if last_fix is not None:
+            elapsed = (time - last_fix.time).total_seconds()
+            doubt = settings.height_noise_mm + settings.hoist_speed_mm_s * elapsed
+        elif crane in self._travel_heights:
+            doubt = settings.travel_height_noise_mm
+        else:
+            return None
+        low, high = self._z_ranges[crane]
+        best = math.inf
+        for view in views:
+            u, v = view.pixel
+            try:
+                base = np.array(self.model.floor_at_height(view, z))
+                shifts = [
+                    self.model.floor_at_height(View(view.camera_id, (u + du, v + dv)), z)
+                    for du, dv in ((settings.pixel_noise_px, 0.0), (0.0, settings.pixel_noise_px))
+                ]
+                heights = [
+                    self.model.floor_at_height(view, h)
+                    for h in (max(low, z - doubt), min(high, z + doubt))
+                ]
+            except np.linalg.LinAlgError:
+                continue
+            pixel_term = max(float(np.hypot(*(np.array(p) - base))) for p in shifts)
+            height_term = max(float(np.hypot(*(np.array(p) - base))) for p in heights)
+            best = min(best, math.hypot(pixel_term, height_term))
+        # never below the fixed noise of a held height: that also covers the floor model's own
+        # error at height (the paper's eq. 2 is biased above the floor), which is not in the sum
+        return max(best, settings.held_height_noise_mm) if math.isfinite(best) else None
 
     def _order_holds(self, placed_x: Mapping[str, float]) -> bool:
         """Every rail's cranes in their x order (unplaced cranes at their last position)."""

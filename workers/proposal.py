@@ -11,7 +11,7 @@ itself, not a move.
 order and returns the proposal it closes, if any. Only fixes seen by a camera count:
 ``predicted`` positions (the last fix repeated while no camera sees the crane) are evidence of
 nothing, so they neither extend nor break a run; if no real fix arrives for longer than
-``max_gap_s`` the run ends at its last real fix. A run of a single fix is no interval and is
+``max_gap_s`` (``MAX_GAP_S``) the run ends at its last real fix. A run of a single fix is no interval and is
 dropped. ``open_run(crane)`` shows the run still growing, for recognition that classifies
 before the crane moves again; ``close_all()`` ends every run (end of stream).
 
@@ -25,6 +25,14 @@ from dataclasses import dataclass, field
 from datetime import datetime
 
 from backend.domain.events import CranePosition
+
+
+MAX_GAP_S = 10.0
+"""How long a crane may go unseen inside one stationary interval. A crane lowering its gripper
+at the far side of the yard drops out of detection for a few frames at a time (on the twin's
+paper-1001 day a third of the fixes of its releases were predicted); with a 3 s limit those
+releases fell apart into pieces too short to classify. A crane that moved while unseen breaks
+the run anyway at its next fix, further than theta from the last."""
 
 
 class ProposalError(ValueError):
@@ -54,7 +62,7 @@ class _Run:
 
 
 class ProposalTracker:
-    def __init__(self, theta_mm: float, *, max_gap_s: float = 3.0) -> None:
+    def __init__(self, theta_mm: float, *, max_gap_s: float = MAX_GAP_S) -> None:
         if not theta_mm > 0:
             raise ValueError(f"theta must be positive, got {theta_mm}")
         if not max_gap_s > 0:

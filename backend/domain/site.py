@@ -131,6 +131,22 @@ class Crane(_SiteModel):
     id: Identifier = Field(description="Crane id used in every event, e.g. 'crane-1'.")
     name: str = Field(min_length=1, max_length=100, description="Name shown to users.")
     rail: Identifier = Field(description="Rail set; cranes on the same rails can never pass.")
+    travel_height_mm: float | None = Field(
+        default=None,
+        ge=0,
+        description=(
+            "Height of the gripper when it travels and waits (the shop's practice): where a crane "
+            "seen by one camera is assumed before any view pair has measured its height."
+        ),
+    )
+    max_height_mm: float | None = Field(
+        default=None,
+        gt=0,
+        description=(
+            "The highest the gripper can be, hoisted fully up: views that only agree above it "
+            "are not this crane. Unset: the floorplan's height."
+        ),
+    )
 
 
 class FurnaceDoor(_SiteModel):

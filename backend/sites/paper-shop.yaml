@@ -82,9 +82,13 @@ cranes:
   - id: crane-1
     name: Crane 1
     rail: bay-1
+    travel_height_mm: 1800
+    max_height_mm: 3000
   - id: crane-2
     name: Crane 2
     rail: bay-1
+    travel_height_mm: 1800
+    max_height_mm: 3000
 # Cranes on one rail set cannot pass each other, so their order along x names them: crane-2
 # works the low-x end (furnace 1), crane-1 the forging end.
 rail_order:
@@ -118,6 +122,7 @@ furnace_doors:
 thresholds:
   theta_mm: 800
   delta_mm: 800
+  handling_height_mm: 1000
 # Floor localization: left unset, triangulation with each camera's P when every camera has one
 # (on the twin its median error is a third of the paper's eq. 2-3, bench/localization.py), else
 # the paper's model. `localization: projective` or `localization: homography` fixes the choice.

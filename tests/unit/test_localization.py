@@ -341,6 +341,65 @@ def test_before_any_fix_one_view_assumes_the_initial_height() -> None:
     assert (alone.x, alone.y) == pytest.approx(expected)
 
 
+def with_cranes(**changes: float) -> Site:
+    """SITE with every crane's ``changes`` (travel_height_mm, max_height_mm)."""
+    cranes = tuple(c.model_copy(update=changes) for c in SITE.cranes)
+    return SITE.model_copy(update={"cranes": cranes})
+
+
+def test_before_any_fix_one_view_assumes_the_cranes_travel_height_from_the_site() -> None:
+    crane_localizer = CraneLocalizer(with_cranes(travel_height_mm=1_800.0), x_order=X_ORDER)
+    (alone,) = crane_localizer.step(T0, sightings({"b": CRANE_2}, ("c1",)))
+    assert alone.quality == "single_view"
+    assert alone.z == 1_800.0  # CRANE_2's true height: its floor position is then right
+    assert (alone.x, alone.y) == pytest.approx(CRANE_2[:2], abs=1.0)
+
+
+def test_views_that_only_meet_above_the_cranes_highest_hoist_position_are_held_there() -> None:
+    # CRANE_1 stands with its gripper at 2.5 m; a site that says its hoist tops out at 2 m
+    # cannot place it higher, whatever the views say.
+    low_hoist = CraneLocalizer(with_cranes(max_height_mm=2_000.0), x_order=X_ORDER)
+    facts = by_crane(low_hoist.step(T0, sightings({"a": CRANE_1}, ("c1", "c3"))))
+    assert facts["crane-1"].z == 2_000.0  # type: ignore[attr-defined]
+    assert facts["crane-1"].residual_mm > 100  # type: ignore[attr-defined]
+    free = by_crane(localizer().step(T0, sightings({"a": CRANE_1}, ("c1", "c3"))))
+    assert free["crane-1"].z == pytest.approx(CRANE_1[2], abs=1.0)  # type: ignore[attr-defined]
+
+
+def test_before_any_fix_two_longitudinal_views_pair_at_the_travel_height() -> None:
+    site = with_cranes(travel_height_mm=1_800.0)
+    facts = by_crane(
+        CraneLocalizer(site, x_order=X_ORDER).step(T0, sightings({"b": CRANE_2}, ("c1", "c2")))
+    )
+    # one crane seen by both long cameras, not two cranes each seen once
+    assert set(facts) == {"crane-2"}
+    assert facts["crane-2"].cameras == ("c1", "c2")  # type: ignore[attr-defined]
+    assert (facts["crane-2"].x, facts["crane-2"].y) == pytest.approx(CRANE_2[:2], abs=50.0)  # type: ignore[attr-defined]
+
+
+def test_a_crane_seen_far_off_by_one_camera_keeps_its_identity_when_a_near_one_takes_over() -> None:
+    # crane-1 comes down the yard from the far end of c1's view, seen by c1 alone (where a
+    # pixel is metres of yard), then by c2 alone: the same crane, not crane-2's first sighting.
+    site = with_cranes(travel_height_mm=1_800.0)
+    crane_localizer = CraneLocalizer(site, x_order=X_ORDER)
+    far = next(
+        (x, 9_000.0, 1_800.0)
+        for x in np.arange(64_000.0, 30_000.0, -500.0)
+        if seen_by(PINHOLES["c1"], (x, 9_000.0, 1_800.0))
+    )
+    for k in range(5):
+        crane_localizer.step(T0 + timedelta(seconds=k), sightings({"a": far}, ("c1",)))
+    near = next(
+        (x, 9_000.0, 1_800.0)
+        for x in np.arange(far[0] - 2_000.0, 0.0, -500.0)
+        if seen_by(PINHOLES["c2"], (x, 9_000.0, 1_800.0))
+    )
+    later = T0 + timedelta(seconds=5 + (far[0] - near[0]) / 1_500.0)
+    facts = by_crane(crane_localizer.step(later, sightings({"a": near}, ("c2",), first_id=9)))
+    assert set(facts) == {"crane-1"}
+    assert facts["crane-1"].x == pytest.approx(near[0], abs=500.0)  # type: ignore[attr-defined]
+
+
 def test_two_longitudinal_views_alone_give_no_height() -> None:
     crane_localizer = localizer()
     (fix,) = crane_localizer.step(T0, sightings({"a": CRANE_1}, ("c1", "c3")))

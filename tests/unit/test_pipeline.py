@@ -40,7 +40,11 @@ from workers.pipeline import (
 from workers.sinks import CollectingSink, EmitterSink, StoreSink
 from workers.tracking import Track
 
-SITE = default_site()
+_PAPER_SHOP = default_site()
+SITE = _PAPER_SHOP.model_copy(
+    update={"thresholds": _PAPER_SHOP.thresholds.model_copy(update={"handling_height_mm": None})}
+)
+"""The paper's shop without the handling gate: most tests here are about everything else."""
 CRANE_ID = "crane-1"
 HEIGHT, WIDTH = 240, 320
 Box = tuple[float, float, float, float]
@@ -262,6 +266,7 @@ def test_the_end_of_the_stream_closes_and_decides_the_open_stop() -> None:
 GATED = SITE.model_copy(
     update={"thresholds": SITE.thresholds.model_copy(update={"handling_height_mm": 1_000.0})}
 )
+UNGATED = SITE
 
 
 def raised(script: Sequence[Instant], quality: str = "multi_view") -> list[Instant]:
@@ -290,7 +295,7 @@ def test_a_stop_with_the_gripper_high_in_every_multi_view_fix_is_not_handling() 
     assert pipeline.counts.proposals == 1
     assert pipeline.counts.raised == 1
     # Without the site's handling height there is no gate.
-    _, _, ungated, _ = run(raised(stop_and_go()))
+    _, _, ungated, _ = run(raised(stop_and_go()), site=UNGATED)
     assert len(ungated.calls) == 1
 
 
