@@ -11,9 +11,9 @@ itself, not a move.
 order and returns the proposal it closes, if any. Only fixes seen by a camera count:
 ``predicted`` positions (the last fix repeated while no camera sees the crane) are evidence of
 nothing, so they neither extend nor break a run; if no real fix arrives for longer than
-``max_gap_s`` (``MAX_GAP_S``) the run ends at its last real fix. A run of a single fix is no interval and is
-dropped. ``open_run(crane)`` shows the run still growing, for recognition that classifies
-before the crane moves again; ``close_all()`` ends every run (end of stream).
+``max_gap_s`` (``MAX_GAP_S``) the run ends at its last real fix. A run of a single fix is no
+interval and is dropped. ``open_run(crane)`` shows the run still growing, for recognition that
+classifies before the crane moves again; ``close_all()`` ends every run (end of stream).
 
 Pure: no I/O, no clock; times come from the telemetry.
 """
@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 from datetime import datetime
 
 from backend.domain.events import CranePosition
-
 
 MAX_GAP_S = 10.0
 """How long a crane may go unseen inside one stationary interval. A crane lowering its gripper
