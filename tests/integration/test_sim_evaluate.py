@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import shutil
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
@@ -153,8 +154,19 @@ def test_the_written_facts_replay(
 
 
 def test_streaming_emits_no_fact_twice(
-    run_dir: Path, grasping_model: Path, capsys: pytest.CaptureFixture[str]
+    run_dir: Path, grasping_model: Path, capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
+    # The short run's cranes never lower their grippers, so the site's handling gate would hold
+    # streaming back altogether: this copy of the run has no gate.
+    ungated = tmp_path / run_dir.name
+    shutil.copytree(run_dir, ungated)
+    site_file = ungated / "site.yaml"
+    text = site_file.read_text()
+    assert "handling_height_mm" in text
+    site_file.write_text(
+        "\n".join(line for line in text.splitlines() if "handling_height_mm" not in line) + "\n"
+    )
+    run_dir = ungated
     argv = ["sim", "evaluate", str(run_dir), "--model", str(POSE_MODEL), "--quiet", "--json"]
     argv += ["--activity-model", str(grasping_model), "--streaming", "--stream-min-fixes", "4"]
     report = evaluate_json([*argv, "--no-corrections"], capsys)
