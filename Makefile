@@ -8,6 +8,11 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test check lint typecheck unit bench system-packages clean
 
+# The web app (frontend/, issue 7): installed from the lock file, built into frontend/dist,
+# which the backend serves at /. Rebuilt when a source or the lock file changes.
+FRONTEND_SOURCES := $(shell find frontend/src frontend/public -type f 2>/dev/null) \
+	frontend/index.html frontend/package.json frontend/tsconfig.json frontend/vite.config.ts
+
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
@@ -17,7 +22,14 @@ $(STAMP): pyproject.toml
 system-packages:
 	@scripts/ensure-system-packages.sh
 
-demo: system-packages $(STAMP)
+frontend/node_modules/.package-lock.json: frontend/package-lock.json | system-packages
+	cd frontend && npm ci --no-audit --no-fund
+
+frontend/dist: frontend/node_modules/.package-lock.json $(FRONTEND_SOURCES)
+	cd frontend && npm run build
+	@touch frontend/dist
+
+demo: system-packages $(STAMP) frontend/dist
 	$(BIN)/forgetrace demo
 
 lint: $(STAMP)
@@ -28,7 +40,7 @@ typecheck: $(STAMP)
 	$(BIN)/mypy backend workers sim training bench tests
 
 # The whole suite against a real PostgreSQL that this target starts and stops.
-test: system-packages $(STAMP) lint typecheck
+test: system-packages $(STAMP) frontend/dist lint typecheck
 	@set -e; url=$$(scripts/postgres-test-server.sh start); \
 	trap 'scripts/postgres-test-server.sh stop' EXIT; \
 	FORGETRACE_TEST_PG_URL=$$url $(BIN)/pytest
@@ -39,4 +51,4 @@ bench: system-packages $(STAMP)
 	$(BIN)/python bench/store.py --pg-url $$url
 
 clean:
-	rm -rf $(VENV) var .pytest_cache .mypy_cache .ruff_cache .hypothesis
+	rm -rf $(VENV) var .pytest_cache .mypy_cache .ruff_cache .hypothesis frontend/node_modules frontend/dist

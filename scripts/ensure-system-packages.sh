@@ -20,6 +20,11 @@ need ffmpeg ffmpeg
 # The Celery broker of the distributed mode; tests start their own on a loopback port
 # (tests/support/redis_server.py).
 need redis-server redis-server
+# The web app's build (frontend/: Vite needs Node.js 20.19 or later) and the browser of its
+# Playwright tests (tests/e2e/, Debian's Chromium: Playwright's own browsers are never fetched).
+need node nodejs
+need npm npm
+need chromium chromium
 
 # The RTSP server of tests/integration/test_sources_rtsp.py: GStreamer's, through PyGObject,
 # under the system interpreter (NOTES.md, "Video and RTSP").

@@ -8,7 +8,9 @@ and crane trajectories through ``backend.api.history``; the live stream (SSE) th
 ``backend.api.live``. Every other route says which permission it needs
 (``backend.api.roles``), and every response carries the security headers of
 ``backend.api.headers``. A store that cannot be reached answers 503 on every route,
-so a worker knows to spool and retry. Nothing is built at import time.
+so a worker knows to spool and retry. The built web app (``frontend/dist``, issue 7) is served
+at ``/`` behind every API route, with ``index.html`` for any other page a browser asks for.
+Nothing is built at import time.
 """
 
 from __future__ import annotations
@@ -17,7 +19,8 @@ import threading
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from datetime import UTC, datetime
-from typing import Annotated
+from pathlib import Path
+from typing import Annotated, Any
 
 from fastapi import Depends, FastAPI, HTTPException, Query, Request, status
 from fastapi.responses import JSONResponse
@@ -31,11 +34,12 @@ from backend.api.ingest import ingest_router
 from backend.api.live import LiveStream, live_router
 from backend.api.login_limit import LoginLimiter
 from backend.api.roles import Permission, require
-from backend.api.schemas import Health, StateView
+from backend.api.schemas import Health, SiteView, StateView
 from backend.api.sessions import sessions_router
+from backend.domain.fsm import ShopState
 from backend.domain.projection import state_json
 from backend.domain.site import Site
-from backend.domain.timestamps import normalize
+from backend.domain.timestamps import format_time, normalize
 from backend.projector import LiveProjector
 from backend.store.base import EventStore
 from backend.store.errors import SchemaNotReady, StoreUnavailable
@@ -44,6 +48,8 @@ from backend.store.users import UserRegistry
 
 RETRY_AFTER_S = 5
 """What a 503 asks a client to wait before it tries again."""
+WEB_APP = Path(__file__).resolve().parents[2] / "frontend" / "dist"
+"""Where ``npm run build`` (``make frontend/dist``) puts the web app."""
 
 
 def create_app(
@@ -54,13 +60,15 @@ def create_app(
     users: UserRegistry | None = None,
     login_limiter: LoginLimiter | None = None,
     clock: Callable[[], datetime] | None = None,
+    web_app: Path | None = WEB_APP,
 ) -> FastAPI:
     """The API over ``store``.
 
     Without ``tokens`` no API token exists and ingest answers 401; without ``users`` nobody
     can sign in, and every route but health answers 401. ``login_limiter`` (default: the
     standard limits on the monotonic clock) counts failed logins; tests pass their own clock.
-    ``clock`` (default: the system's UTC clock) times operators' commands.
+    ``clock`` (default: the system's UTC clock) times operators' commands. ``web_app`` is the
+    built frontend served at ``/`` when it holds an ``index.html`` (None: serve no frontend).
     """
     projector = LiveProjector(store, site, snapshot_every=snapshot_every)
     stop = threading.Event()
@@ -115,17 +123,41 @@ def create_app(
     ) -> StateView:
         if at is None:
             current, position = projector.view()
-            view = state_json(current, site)
+            view = _with_since(state_json(current, site), current)
             return StateView.model_validate({**view, "live": True, "position": position})
         try:
             moment = normalize(at)
         except ValueError as exc:
             raise HTTPException(status_code=422, detail=f"at: {exc}") from exc
         position = projector.position  # read first: the state shown folds at least this much
-        view = state_json(projector.state_at(moment), site)
+        past = projector.state_at(moment)
+        view = _with_since(state_json(past, site), past)
         return StateView.model_validate({**view, "live": False, "position": position})
 
+    @app.get("/api/site", response_model=SiteView, tags=["state"], dependencies=readers)
+    def site_geometry() -> dict[str, Any]:
+        """The site's floorplan, regions, furnace doors and cranes, for the map; camera
+        sources are redacted."""
+        return site.public_view()
+
+    if web_app is not None and (web_app / "index.html").is_file():
+        # Low priority: checked only when no API route matched; a page reload on any hash
+        # route gets index.html.
+        app.frontend("/", directory=web_app, fallback="index.html")
+
     return app
+
+
+def _with_since(view: dict[str, Any], state: ShopState) -> dict[str, Any]:
+    """``view`` (DESIGN.md's replay state) with when each crane and workpiece entered its
+    state: the map shows how long a workpiece has rested where it lies."""
+    for crane_id, crane in view["cranes"].items():
+        since = state.crane(crane_id).since
+        crane["since"] = None if since is None else format_time(since)
+    for piece_id, piece in view["workpieces"].items():
+        held = state.piece(piece_id)
+        piece["since"] = None if held is None else format_time(held.since)
+    return view
 
 
 def _utc_now() -> datetime:

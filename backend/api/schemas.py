@@ -20,6 +20,10 @@ class CraneView(BaseModel):
     x: float | None
     y: float | None
     z: float | None
+    since: str | None = Field(
+        default=None,
+        description="When it entered its state (`GET /api/state` only: the map's resting time).",
+    )
 
 
 class WorkpieceView(BaseModel):
@@ -29,6 +33,11 @@ class WorkpieceView(BaseModel):
     y: float
     z: float
     region: str | None
+    since: str | None = Field(
+        default=None,
+        description="When it entered its state: for a Placed one, since when it rests there "
+        "(`GET /api/state` only).",
+    )
 
 
 class StateView(BaseModel):
@@ -91,3 +100,61 @@ class EventIdConflict(BaseModel):
 
     detail: str
     event_id: str = Field(description="The event id that is used by a fact with other content.")
+
+
+class FloorPlanView(BaseModel):
+    width_mm: float
+    depth_mm: float
+    height_mm: float
+
+
+class RegionShape(BaseModel):
+    name: str
+    kind: Literal["yard", "furnace", "forging", "exit"]
+    polygon: list[tuple[float, float]] = Field(description="Floor polygon (x, y), mm.")
+
+
+class CameraView(BaseModel):
+    id: str
+    role: Literal["longitudinal", "transverse"]
+    source: Literal["redacted"] | None = Field(
+        description="Whether the camera has a source; its URL is never sent (`redacted`)."
+    )
+    frame_width_px: int
+    frame_height_px: int
+    fps: float
+
+
+class CraneSpec(BaseModel):
+    id: str
+    name: str
+    rail: str
+
+
+class FurnaceDoorView(BaseModel):
+    id: str
+    furnace: str
+    left: tuple[float, float]
+    right: tuple[float, float]
+    height_mm: float
+
+
+class ThresholdsView(BaseModel):
+    theta_mm: float
+    delta_mm: float
+
+
+class SiteView(BaseModel):
+    """The site's geometry for the floorplan map (``Site.public_view``): camera sources are
+    redacted, and calibration matrices are left out (they are the calibration's business)."""
+
+    name: str
+    floorplan: FloorPlanView
+    regions: list[RegionShape]
+    cameras: list[CameraView]
+    cranes: list[CraneSpec]
+    furnace_doors: list[FurnaceDoorView]
+    thresholds: ThresholdsView
+    rail_order: dict[str, list[str]] = Field(
+        description="Per rail set, its cranes from low x to high x."
+    )

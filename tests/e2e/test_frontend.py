@@ -1,0 +1,203 @@
+"""The web app in a real Chromium against the real backend (issue 7's checks).
+
+The shop of ``conftest.SHIFT``: three workpieces registered, crane-1 carrying WP2. Every wait
+is Playwright's auto-waiting ``expect`` (a deadline, never a fixed sleep); any console error
+fails the test (``conftest.sign_in``).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from typing import Any
+
+import openpyxl
+import pypdf
+from playwright.sync_api import Page, expect
+
+from backend.domain.events import ActivityObserved, CranePosition
+from tests.e2e.conftest import Shop, SignIn, at, screenshot
+
+
+def workpiece(page: Page, piece: str) -> Any:
+    return page.locator(f"svg [data-workpiece='{piece}']")
+
+
+def crane(page: Page, crane_id: str) -> Any:
+    return page.locator(f"svg [data-crane='{crane_id}']")
+
+
+def csrf(page: Page) -> str:
+    token: str = page.request.get("/api/session").json()["csrf_token"]
+    return token
+
+
+def test_the_live_map_shows_every_workpiece_and_a_carried_one_moves(
+    sign_in: SignIn, shop: Shop
+) -> None:
+    page = sign_in("viewer")
+
+    expect(page.get_by_test_id("mode")).to_have_text("LIVE")
+    for piece in ("WP1", "WP2", "WP3"):
+        expect(workpiece(page, piece)).to_be_visible()
+    expect(workpiece(page, "WP1")).to_have_attribute("data-state", "Placed")
+    expect(workpiece(page, "WP2")).to_have_attribute("data-state", "Carried")
+    expect(crane(page, "crane-1")).to_have_attribute("data-state", "Holding")
+    expect(page.get_by_test_id("connection")).to_have_attribute("data-connection", "live")
+    screenshot(page, "map-live")
+
+    shop.store.append_positions(
+        [CranePosition(time=at(600), crane="crane-1", x=45_000.0, y=11_000.0, z=4_000.0)]
+    )
+
+    expect(workpiece(page, "WP2")).to_have_attribute("data-x", "45000")
+    expect(crane(page, "crane-1")).to_have_attribute("data-x", "45000")
+    expect(workpiece(page, "WP1")).to_have_attribute("data-x", "6000")  # placed: stays put
+
+    workpiece(page, "WP1").click()
+    details = page.get_by_test_id("details")
+    expect(details).to_contain_text("Workpiece WP1")
+    expect(details).to_contain_text("furnace-1")
+    screenshot(page, "map-details")
+
+
+def test_time_travel_shows_a_past_instant(sign_in: SignIn, shop: Shop) -> None:
+    page = sign_in("viewer")
+    moment = at(90)  # WP1 and WP2 registered, WP3 not yet, nothing carried
+
+    page.goto(f"/#/replay?at={moment.isoformat().replace('+00:00', 'Z')}")
+
+    expect(page.get_by_test_id("mode")).to_contain_text("REPLAY")
+    expect(workpiece(page, "WP1")).to_be_visible()
+    expect(workpiece(page, "WP2")).to_have_attribute("data-state", "Placed")
+    expect(workpiece(page, "WP3")).to_have_count(0)
+    screenshot(page, "time-travel")
+
+    page.get_by_test_id("step-forward").click()  # the next fact: WP3's registration
+
+    expect(workpiece(page, "WP3")).to_be_visible()
+    expect(workpiece(page, "WP2")).to_have_attribute("data-state", "Placed")
+
+    page.get_by_test_id("go-live").click()
+
+    expect(page.get_by_test_id("mode")).to_have_text("LIVE")
+    expect(workpiece(page, "WP2")).to_have_attribute("data-state", "Carried")
+
+
+def fail_crane_2(shop: Shop) -> None:
+    """A release seen while crane-2 holds nothing: the FSM's Fail, crane-2 in Error."""
+    shop.store.append(
+        [
+            ActivityObserved(
+                time=at(300), crane="crane-2", activity="release", x=12_000.0, y=12_000.0, z=0.0
+            )
+        ]
+    )
+
+
+def test_an_operator_resolves_an_error_through_the_first_suggestion(
+    sign_in: SignIn, shop: Shop
+) -> None:
+    fail_crane_2(shop)
+    page = sign_in("operator")
+    expect(crane(page, "crane-2")).to_have_attribute("data-state", "Error")
+    first = page.request.get("/api/cranes/crane-2/suggestions").json()["suggestions"][0]
+    expected = {"idle": "Idle", "holding": "Holding"}[first["recover"]["to"]]
+
+    page.get_by_role("link", name="Errors").click()
+    card = page.locator("[data-error-crane='crane-2']")
+    expect(card).to_be_visible()
+    expect(card).to_contain_text(first["summary"])
+    screenshot(page, "errors")
+
+    page.get_by_test_id("apply-crane-2-1").click()
+
+    expect(page.get_by_test_id("notice")).to_contain_text("recorded")
+    expect(page.get_by_test_id("all-clear")).to_be_visible()
+    page.get_by_role("link", name="Live map").click()
+    expect(crane(page, "crane-2")).to_have_attribute("data-state", expected)
+    if expected == "Holding":
+        held = first["recover"]["workpiece"]
+        expect(workpiece(page, held)).to_have_attribute("data-state", "Carried")
+
+
+def test_a_stale_recovery_is_explained(sign_in: SignIn, shop: Shop) -> None:
+    fail_crane_2(shop)
+    page = sign_in("operator")
+    page.goto("/#/errors")
+    expect(page.locator("[data-error-crane='crane-2']")).to_be_visible()
+    # Someone else recovers crane-2 first, after this page drew its state.
+    answer = page.request.post(
+        "/api/commands/recover",
+        data={"crane": "crane-2", "to": "idle", "reason": "fixed at the crane", "based_on": 5},
+        headers={"X-CSRF-Token": csrf(page)},
+    )
+    assert answer.status == 201, answer.text()
+    # The page follows the live stream: the Error is gone without a reload.
+    expect(page.get_by_test_id("all-clear")).to_be_visible()
+
+
+def test_a_manager_downloads_every_export(sign_in: SignIn, shop: Shop) -> None:
+    page = sign_in("manager")
+    page.get_by_role("link", name="Reports").click()
+    expect(page.get_by_test_id("download-utilization-csv")).to_be_visible()
+    screenshot(page, "reports")
+
+    files: dict[str, bytes] = {}
+    for report in ("utilization", "residences"):
+        for fmt in ("csv", "xlsx", "pdf"):
+            with page.expect_download() as download:
+                page.get_by_test_id(f"download-{report}-{fmt}").click()
+            saved = download.value.path()
+            assert download.value.suggested_filename.endswith(f".{fmt}")
+            files[f"{report}.{fmt}"] = saved.read_bytes()
+
+    for report in ("utilization", "residences"):
+        rows = list(csv.reader(io.StringIO(files[f"{report}.csv"].decode("utf-8-sig"))))
+        assert len(rows) > 1, rows
+        workbook = openpyxl.load_workbook(io.BytesIO(files[f"{report}.xlsx"]), read_only=True)
+        assert workbook.sheetnames
+        pdf = pypdf.PdfReader(io.BytesIO(files[f"{report}.pdf"]))
+        assert len(pdf.pages) >= 1
+    residences = "".join(
+        page.extract_text() for page in pypdf.PdfReader(io.BytesIO(files["residences.pdf"])).pages
+    )
+    assert "WP1" in residences
+    assert "WP1" in files["residences.csv"].decode("utf-8-sig")
+
+
+def test_a_viewer_sees_no_recover_buttons_and_the_api_refuses(sign_in: SignIn, shop: Shop) -> None:
+    fail_crane_2(shop)
+    page = sign_in("viewer")
+    expect(page.get_by_role("link", name="Reports")).to_have_count(0)
+
+    page.get_by_role("link", name="Errors").click()
+    card = page.locator("[data-error-crane='crane-2']")
+    expect(card).to_be_visible()
+    expect(card.locator("ol.suggestions > li").first).to_be_visible()
+    expect(page.get_by_role("button", name="Apply")).to_have_count(0)
+    expect(page.get_by_role("button", name="Record recovery")).to_have_count(0)
+    screenshot(page, "errors-viewer")
+
+    answer = page.request.post(
+        "/api/commands/recover",
+        data={"crane": "crane-2", "to": "idle", "reason": "not mine to do", "based_on": 5},
+        headers={"X-CSRF-Token": csrf(page)},
+    )
+    assert answer.status == 403, answer.text()
+    assert page.request.get("/api/exports/utilization.csv").status == 403
+
+
+def test_the_other_pages_draw(sign_in: SignIn, shop: Shop) -> None:
+    page = sign_in("manager")
+    for link, ready, name in (
+        ("Workpieces", "svg.gantt-chart", "workpieces"),
+        ("Cranes", "[data-testid='utilization'] table", "cranes"),
+        ("Event log", "[data-testid='events'] tbody tr", "events"),
+    ):
+        page.get_by_role("link", name=link).click()
+        expect(page.locator(ready).first).to_be_visible()
+        screenshot(page, name)
+    page.get_by_test_id("sign-out").click()
+    expect(page.get_by_test_id("login")).to_be_visible()
+    screenshot(page, "login")
