@@ -143,8 +143,8 @@ class Crane(_SiteModel):
         default=None,
         gt=0,
         description=(
-            "The highest the gripper can be, hoisted fully up: views that only agree above it "
-            "are not this crane. Unset: the floorplan's height."
+            "The highest the gripper goes (the hoist's upper limit as the shop sets it): views "
+            "that only agree above it are not this crane. Unset: the floorplan's height."
         ),
     )
 

@@ -153,8 +153,18 @@ def backend(store: EventStore, site: Site, tmp_path: Path) -> Iterator[tuple[Liv
 
 
 def rtsp_site_file(run: Path, urls: dict[str, str], path: Path) -> Path:
-    """The run's calibrated site with each camera's stream (with credentials) as its source."""
+    """The run's calibrated site with each camera's stream (with credentials) as its source.
+
+    A fact must arrive within seconds whatever the accuracy (the grasping model labels every
+    stop), so the site keeps none of what makes stops rarer but truer: no handling gate (the
+    short run's cranes stand with their grippers up) and no travel heights (a crane parked at
+    the far end of c1's view, placed at its travel height, jitters by more than theta from
+    frame to frame; at height 0 it is clamped to the floorplan's end and stands still)."""
     document = yaml.safe_load((run / "site.yaml").read_text())
+    document["thresholds"].pop("handling_height_mm", None)
+    for crane in document["cranes"]:
+        crane.pop("travel_height_mm", None)
+        crane.pop("max_height_mm", None)
     for camera in document["cameras"]:
         camera["source"] = urls[camera["id"]].replace("rtsp://", f"rtsp://viewer:{SECRET}@", 1)
     path.write_text(yaml.safe_dump(document, sort_keys=False))

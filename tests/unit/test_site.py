@@ -98,7 +98,7 @@ def test_default_site_is_the_papers_shop() -> None:
     assert site.thresholds.theta_mm == 800
     assert site.thresholds.delta_mm == 800
     assert site.thresholds.handling_height_mm == 1000  # the gripper comes down to handle
-    assert {(c.travel_height_mm, c.max_height_mm) for c in site.cranes} == {(1800, 3000)}
+    assert {(c.travel_height_mm, c.max_height_mm) for c in site.cranes} == {(1800, 4500)}
     assert site.localization is None
     assert site.floor_model_name == "projective", "every camera of the default site has its P"
     assert site.cranes_along_x() == {"bay-1": ("crane-2", "crane-1")}
