@@ -31,6 +31,13 @@ class Settings(BaseSettings):
     )
     site: Path | None = Field(default=None, description="Site file; the paper's shop if unset.")
     environment: Literal["development", "production"] = "development"
+    web_app: Path | None = Field(
+        default=None,
+        description=(
+            "The built web app (frontend/dist) that serve puts at /; unset: the one beside the "
+            "source tree. An installed package (the Docker image) has none beside it."
+        ),
+    )
     snapshot_every: int = Field(default=1_000, ge=100, description="Facts between snapshots.")
 
     broker_url: str | None = Field(

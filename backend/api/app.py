@@ -5,8 +5,9 @@ read from it. Workers write through the ingest router (``backend.api.ingest``), 
 the API tokens of ``tokens``; people sign in through ``backend.api.sessions`` as the users of
 ``users``; operators' commands go through ``backend.api.commands``; the log, workpiece histories
 and crane trajectories through ``backend.api.history``; the live stream (SSE) through
-``backend.api.live``. Every other route says which permission it needs
-(``backend.api.roles``), and every response carries the security headers of
+``backend.api.live``; readiness and the Prometheus metrics through ``backend.api.operations``,
+whose middleware also counts, times and logs every request. Every other route says which
+permission it needs (``backend.api.roles``), and every response carries the security headers of
 ``backend.api.headers``. A store that cannot be reached answers 503 on every route,
 so a worker knows to spool and retry. The built web app (``frontend/dist``, issue 7) is served
 at ``/`` behind every API route, with ``index.html`` for any other page a browser asks for.
@@ -33,6 +34,7 @@ from backend.api.history import history_router
 from backend.api.ingest import ingest_router
 from backend.api.live import LiveStream, live_router
 from backend.api.login_limit import LoginLimiter
+from backend.api.operations import RequestObserver, operations_router
 from backend.api.roles import Permission, require
 from backend.api.schemas import Health, SiteView, StateView
 from backend.api.sessions import sessions_router
@@ -40,6 +42,7 @@ from backend.domain.fsm import ShopState
 from backend.domain.projection import state_json
 from backend.domain.site import Site
 from backend.domain.timestamps import format_time, normalize
+from backend.metrics import Metrics
 from backend.projector import LiveProjector
 from backend.store.base import EventStore
 from backend.store.errors import SchemaNotReady, StoreUnavailable
@@ -61,6 +64,7 @@ def create_app(
     login_limiter: LoginLimiter | None = None,
     clock: Callable[[], datetime] | None = None,
     web_app: Path | None = WEB_APP,
+    metrics: Metrics | None = None,
 ) -> FastAPI:
     """The API over ``store``.
 
@@ -69,16 +73,25 @@ def create_app(
     standard limits on the monotonic clock) counts failed logins; tests pass their own clock.
     ``clock`` (default: the system's UTC clock) times operators' commands. ``web_app`` is the
     built frontend served at ``/`` when it holds an ``index.html`` (None: serve no frontend).
+    ``metrics`` (default: a fresh set) is what ``GET /metrics`` shows.
     """
     projector = LiveProjector(store, site, snapshot_every=snapshot_every)
+    metrics = metrics or Metrics()
     stop = threading.Event()
+    following = threading.Event()  # set while the follower runs: readiness checks it
+
+    def follow() -> None:
+        try:
+            projector.follow(stop)
+        finally:
+            following.clear()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         projector.catch_up()
-        follower = threading.Thread(
-            target=projector.follow, args=(stop,), name="live-projection", daemon=True
-        )
+        follower = threading.Thread(target=follow, name="live-projection", daemon=True)
+        # Set before the thread starts: a readiness check right after start-up is not refused.
+        following.set()
         follower.start()
         try:
             yield
@@ -95,16 +108,29 @@ def create_app(
     app.state.store = store
     app.state.tokens = tokens
     app.state.users = users  # read by backend.api.roles.require
+    app.state.metrics = metrics
     app.add_middleware(SecurityHeaders)
+    # Added last, so outermost: it times and logs every answer, security headers and errors too.
+    app.add_middleware(RequestObserver, metrics=metrics)
     app.add_exception_handler(StoreUnavailable, _store_unavailable)
     app.add_exception_handler(SchemaNotReady, _store_unavailable)
     app.include_router(sessions_router(users, login_limiter or LoginLimiter()))
-    app.include_router(ingest_router(store, tokens))
-    app.include_router(commands_router(store, projector, site, clock or _utc_now))
+    app.include_router(ingest_router(store, tokens, metrics=metrics))
+    app.include_router(commands_router(store, projector, site, clock or _utc_now, metrics))
     app.include_router(history_router(store, projector, site))
     live = LiveStream(store, projector, site)
     app.state.live = live  # a server shutting down ends its streams (backend.api.serving)
     app.include_router(live_router(store, live))
+    app.include_router(operations_router(store, projector, metrics, following))
+    metrics.gauge("forgetrace_log_head", "The event log's last position.", store.head)
+    metrics.gauge(
+        "forgetrace_projection_position",
+        "The last log position the live projection folded.",
+        lambda: projector.position,
+    )
+    metrics.gauge(
+        "forgetrace_live_clients", "Live stream (SSE) clients connected.", lambda: live.clients
+    )
     app.include_router(analytics_router(store, projector, site, clock or _utc_now))
     app.include_router(exports_router(store, projector, site, clock or _utc_now))
     readers = [Depends(require(Permission.READ))]

@@ -67,6 +67,7 @@ from backend.domain.fsm import apply, check
 from backend.domain.site import Site
 from backend.domain.suggestions import suggest
 from backend.domain.timestamps import normalize
+from backend.metrics import Metrics
 from backend.projector import LiveProjector
 from backend.store.base import EventStore
 from backend.store.errors import ConcurrencyConflict
@@ -102,7 +103,11 @@ class _Busy(Exception):
 
 
 def commands_router(
-    store: EventStore, projector: LiveProjector, site: Site, clock: Clock
+    store: EventStore,
+    projector: LiveProjector,
+    site: Site,
+    clock: Clock,
+    metrics: Metrics | None = None,
 ) -> APIRouter:
     router = APIRouter(tags=["commands"])
     readers = [Depends(require(Permission.READ))]
@@ -168,6 +173,8 @@ def commands_router(
             except ConcurrencyConflict:
                 continue  # someone appended after the state we checked: check again
             stored = store.read_entries(appended.positions[0] - 1, 1)[0]
+            if metrics is not None:
+                metrics.appended([stored.fact])
             derived = apply(state, stored.fact, site)
             log.info(
                 "command %s by %s at position %d: %s",

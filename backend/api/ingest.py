@@ -24,6 +24,7 @@ which tells a worker to spool and retry. Authentication runs before the body is 
 import json
 import logging
 from collections.abc import Callable, Sequence
+from datetime import UTC, datetime
 from typing import Annotated, Any, TypeVar
 
 from fastapi import APIRouter, Depends, HTTPException, Request, status
@@ -35,6 +36,7 @@ from starlette.concurrency import run_in_threadpool
 from backend.api.auth import token_with_scope
 from backend.api.schemas import EventIdConflict, FactsIngested, Problem, TelemetryIngested
 from backend.domain.events import DERIVED_TYPES, FACT_TYPES, CranePosition, Fact
+from backend.metrics import Metrics, appended_facts
 from backend.store.base import EventStore
 from backend.store.errors import EventIdReused
 from backend.store.tokens import ApiToken, TokenRegistry
@@ -86,6 +88,7 @@ def ingest_router(
     *,
     max_items: int = MAX_BATCH_ITEMS,
     max_body_bytes: int = MAX_BODY_BYTES,
+    metrics: Metrics | None = None,
 ) -> APIRouter:
     router = APIRouter(prefix="/api/ingest", tags=["ingest"])
     ingest_scope = Depends(token_with_scope(tokens, "ingest"))
@@ -106,6 +109,8 @@ def ingest_router(
         try:
             return await run_in_threadpool(append_facts, body, token.name)
         except EventIdReused as exc:
+            if metrics is not None:
+                metrics.ingest_batches.labels(outcome="conflict").inc()
             conflict = EventIdConflict(
                 detail=f"{exc}; nothing from this batch was appended", event_id=exc.event_id
             )
@@ -114,6 +119,10 @@ def ingest_router(
     def append_facts(body: bytes, sender: str) -> FactsIngested:
         facts = _parse_batch(body, "facts", max_items, _validate_fact)
         result = store.append(facts)
+        if metrics is not None:
+            metrics.ingest_batches.labels(outcome="appended").inc()
+            written = appended_facts(facts, result.positions, result.head, result.appended)
+            metrics.appended(written, ingested_at=datetime.now(UTC))
         log.info(
             "ingest from %s: %d facts, %d appended, %d duplicates, head %d",
             sender,

@@ -9,6 +9,7 @@ Every route but the public ones (health, the OpenAPI schema, login) depends on
     command       operator and above       -
     export        manager and above        export
     administer    admin                    -
+    monitor       admin                    metrics
     ingest        -                        ingest
 
 A request is authenticated by one of:
@@ -60,6 +61,8 @@ class Permission(StrEnum):
     """Download exports and analytics reports."""
     ADMINISTER = "administer"
     """Manage users, see and change camera sources and their credentials."""
+    MONITOR = "monitor"
+    """Scrape the Prometheus metrics (``GET /metrics``): a scraper's token, or an admin."""
     INGEST = "ingest"
     """Post recorded facts and telemetry: perception workers only."""
 
@@ -83,6 +86,7 @@ RULES: Mapping[Permission, Rule] = MappingProxyType(
         Permission.COMMAND: Rule("send commands", "operator"),
         Permission.EXPORT: Rule("download exports and analytics", "manager", "export"),
         Permission.ADMINISTER: Rule("administer users and cameras", "admin"),
+        Permission.MONITOR: Rule("read the metrics", "admin", "metrics"),
         Permission.INGEST: Rule("ingest facts and telemetry", None, "ingest"),
     }
 )

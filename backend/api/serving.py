@@ -13,6 +13,7 @@ import socket
 
 import uvicorn
 from fastapi import FastAPI
+from uvicorn.config import LOGGING_CONFIG
 
 from backend.api.live import LiveStream
 
@@ -31,18 +32,27 @@ class ApiServer(uvicorn.Server):
         await super().shutdown(sockets)
 
 
-def api_server(app: FastAPI, host: str, port: int, log_level: str = "info") -> ApiServer:
+def api_server(
+    app: FastAPI, host: str, port: int, log_level: str = "info", own_logging: bool = False
+) -> ApiServer:
+    """``own_logging``: the caller configured logging (``backend.logs``); uvicorn must not
+    replace it, and its access log stays off: it writes each request's query string, and the
+    app's own request log (``backend.api.operations``) already writes one line per request."""
     config = uvicorn.Config(
         app,
         host=host,
         port=port,
         log_level=log_level,
         timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
+        log_config=None if own_logging else LOGGING_CONFIG,
+        access_log=not own_logging,
     )
     live: LiveStream | None = getattr(app.state, "live", None)
     return ApiServer(config, live)
 
 
-def serve(app: FastAPI, host: str, port: int, log_level: str = "info") -> None:
+def serve(
+    app: FastAPI, host: str, port: int, log_level: str = "info", own_logging: bool = False
+) -> None:
     """``uvicorn.run`` for the forgetrace app: blocks until the server stops."""
-    api_server(app, host, port, log_level).run()
+    api_server(app, host, port, log_level, own_logging).run()

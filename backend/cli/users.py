@@ -3,7 +3,7 @@
     forgetrace users add USERNAME --role ROLE [--password-stdin] [--url URL]
     forgetrace users disable USERNAME [--url URL]
     forgetrace users list [--url URL]
-    forgetrace users token create --name NAME --scope ingest [--scope export] [--url URL]
+    forgetrace users token create --name NAME --scope ingest|export|metrics [--scope ...] [--url U]
     forgetrace users token list [--url URL]
     forgetrace users token revoke NAME [--url URL]
 
@@ -92,7 +92,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         action="append",
         required=True,
         choices=SCOPES,
-        help="what it may do (repeat for several): ingest facts and telemetry, export reports",
+        help=(
+            "what it may do (repeat for several): ingest facts and telemetry, export reports, "
+            "scrape metrics"
+        ),
     )
     create.add_argument("--url", help=url_help)
     create.set_defaults(handler=run_create)

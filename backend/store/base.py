@@ -160,6 +160,10 @@ class EventStore(ABC):
 
     # -- lifetime -----------------------------------------------------------------------
 
+    def check_schema(self) -> None:  # noqa: B027 (a store without a schema has nothing to check)
+        """Raise ``SchemaNotReady`` unless the schema is at the revision this code needs, or
+        ``StoreUnavailable`` when the store does not answer: readiness (``/api/ready``) asks."""
+
     @property
     @abstractmethod
     def url(self) -> str:

@@ -143,6 +143,9 @@ class SqlEventStore(EventStore):
 
     # -- schema -------------------------------------------------------------------------
 
+    def check_schema(self) -> None:
+        self._check_schema()
+
     def _check_schema(self) -> None:
         with translate_errors(self._url, "opening the event store"), self._connection() as conn:
             check_schema_revision(conn, self._url)

@@ -1,10 +1,11 @@
 """API tokens: the bearer secrets that workers present to the ingest API.
 
 A token is a name (who holds it: ``site-1-perception``), the scopes it grants (``ingest`` to
-post facts and telemetry, ``export`` to download reports) and a secret: 32 random bytes,
-URL-safe base64, behind the prefix ``ftk_`` so that a person or a secret scanner recognises one
-in a log or a commit. Only the secret's SHA-256 is stored: it is shown once, when the token is
-created, and a copy of the database does not reveal it. A presented secret is hashed and looked
+post facts and telemetry, ``export`` to download reports, ``metrics`` for a Prometheus
+scraper) and a secret: 32 random bytes, URL-safe base64, behind the prefix ``ftk_`` so that a
+person or a secret scanner recognises one in a log or a commit. Only the secret's SHA-256 is
+stored: it is shown once, when the token is created, and a copy of the database does not
+reveal it. A presented secret is hashed and looked
 up by that hash; the secret has 256 bits of entropy, so the hash alone is as good as a password
 hash would be and the lookup needs no constant-time comparison.
 
@@ -36,8 +37,8 @@ from backend.store.schema import api_tokens
 from backend.store.sql import Clock, check_schema_revision, translate_errors, utc_now
 from backend.store.sqlite import BEGIN_OPTION
 
-Scope: TypeAlias = Literal["ingest", "export"]
-SCOPES: tuple[Scope, ...] = ("ingest", "export")
+Scope: TypeAlias = Literal["ingest", "export", "metrics"]
+SCOPES: tuple[Scope, ...] = ("ingest", "export", "metrics")
 
 SECRET_PREFIX = "ftk_"
 SECRET_BYTES = 32

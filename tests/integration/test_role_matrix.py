@@ -41,6 +41,10 @@ TOKEN_SCOPES = {"worker": "ingest", "exporter": "export"}
 ROUTES: dict[Endpoint, tuple[int, ...]] = {
     #                               anonymous viewer operator manager admin worker exporter
     ("GET",    "/api/health"):           (200,  200,   200,    200,  200,  200,  200),
+    # Readiness is public like health: a load balancer or compose healthcheck has no account.
+    ("GET",    "/api/ready"):            (200,  200,   200,    200,  200,  200,  200),
+    # Metrics: an admin, or a scraper's `metrics` token (tests/integration/test_operations.py).
+    ("GET",    "/metrics"):              (401,  403,   403,    403,  200,  403,  403),
     ("GET",    "/openapi.json"):         (200,  200,   200,    200,  200,  200,  200),
     ("POST",   "/api/session"):          (200,  200,   200,    200,  200,  200,  200),
     ("GET",    "/api/session"):          (401,  200,   200,    200,  200,  403,  403),
@@ -78,6 +82,7 @@ PERMISSIONS: dict[Permission, tuple[int, ...]] = {
     Permission.COMMAND:             (401,  403,   200,    200,  200,  403,  403),
     Permission.EXPORT:              (401,  403,   403,    200,  200,  403,  200),
     Permission.ADMINISTER:          (401,  403,   403,    403,  200,  403,  403),
+    Permission.MONITOR:             (401,  403,   403,    403,  200,  403,  403),
     Permission.INGEST:              (401,  403,   403,    403,  403,  200,  403),
 }
 # fmt: on
