@@ -107,4 +107,8 @@ def configure_logging(
         logger = logging.getLogger(name)
         logger.handlers.clear()
         logger.propagate = True
+        # a uvicorn started earlier in the process (its log config) may have left a level or
+        # disabled the logger; the root's level decides from now on
+        logger.setLevel(logging.NOTSET)
+        logger.disabled = False
     return handler
