@@ -9,7 +9,6 @@ tests/integration/test_users_cli.py's.
 from __future__ import annotations
 
 import io
-from pathlib import Path
 
 import pytest
 import sqlalchemy as sa
@@ -20,33 +19,16 @@ from backend.cli.main import main
 from backend.sites import default_site
 from backend.store import open_store
 from backend.store.factory import create_engine_for
-from backend.store.migrate import upgrade
 from backend.store.users import open_user_registry
+from tests.support.databases import sqlite_only
 
 CHOSEN = "tongs and hammer 1200C"
 
 
-@pytest.fixture(params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
-def engine_name(request: pytest.FixtureRequest) -> str:
-    name: str = request.param
-    return name
-
-
-sqlite_only = pytest.mark.parametrize("engine_name", ["sqlite"])
-
-
 @pytest.fixture
-def empty_url(engine_name: str, request: pytest.FixtureRequest, tmp_path: Path) -> str:
-    if engine_name == "postgres":
-        url: str = request.getfixturevalue("postgres_url")
-        return url
-    return f"sqlite:///{tmp_path}/accounts.db"
-
-
-@pytest.fixture
-def url(empty_url: str) -> str:
-    upgrade(empty_url)
-    return empty_url
+def url(database_url: str) -> str:
+    """A migrated database of this test's own (``tests.support.databases``)."""
+    return database_url
 
 
 @pytest.fixture(autouse=True)

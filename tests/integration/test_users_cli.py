@@ -7,8 +7,6 @@ the ingest API from the next request on.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 import sqlalchemy as sa
 from fastapi.testclient import TestClient
@@ -18,8 +16,8 @@ from backend.cli.main import main
 from backend.sites import default_site
 from backend.store import open_store
 from backend.store.factory import create_engine_for
-from backend.store.migrate import upgrade
 from backend.store.tokens import hash_secret, open_token_registry
+from tests.support.databases import sqlite_only
 
 FACT = {
     "type": "WorkpieceRegistered",
@@ -30,27 +28,10 @@ FACT = {
 }
 
 
-@pytest.fixture(params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
-def engine_name(request: pytest.FixtureRequest) -> str:
-    name: str = request.param
-    return name
-
-
-sqlite_only = pytest.mark.parametrize("engine_name", ["sqlite"])
-
-
 @pytest.fixture
-def empty_url(engine_name: str, request: pytest.FixtureRequest, tmp_path: Path) -> str:
-    if engine_name == "postgres":
-        url: str = request.getfixturevalue("postgres_url")
-        return url
-    return f"sqlite:///{tmp_path}/users.db"
-
-
-@pytest.fixture
-def url(empty_url: str) -> str:
-    upgrade(empty_url)
-    return empty_url
+def url(database_url: str) -> str:
+    """A migrated database of this test's own (``tests.support.databases``)."""
+    return database_url
 
 
 def token(*argv: str) -> int:

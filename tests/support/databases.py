@@ -28,13 +28,19 @@ def engine_name(request: pytest.FixtureRequest) -> str:
 
 
 @pytest.fixture
-def database_url(engine_name: str, request: pytest.FixtureRequest, tmp_path: Path) -> str:
-    """A migrated database of this test's own."""
-    url = f"sqlite:///{tmp_path}/forgetrace.db"
+def empty_url(engine_name: str, request: pytest.FixtureRequest, tmp_path: Path) -> str:
+    """A database of this test's own, with no schema yet."""
     if engine_name == "postgres":
-        url = request.getfixturevalue("postgres_url")
-    upgrade(url)
-    return url
+        url: str = request.getfixturevalue("postgres_url")
+        return url
+    return f"sqlite:///{tmp_path}/forgetrace.db"
+
+
+@pytest.fixture
+def database_url(empty_url: str) -> str:
+    """A migrated database of this test's own."""
+    upgrade(empty_url)
+    return empty_url
 
 
 @pytest.fixture

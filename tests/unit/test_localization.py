@@ -400,6 +400,27 @@ def test_a_crane_seen_far_off_by_one_camera_keeps_its_identity_when_a_near_one_t
     assert facts["crane-1"].x == pytest.approx(near[0], abs=500.0)  # type: ignore[attr-defined]
 
 
+def test_a_one_view_positions_noise_grows_with_its_distance_from_the_camera() -> None:
+    # The motion cost divides by this noise: a crane far down c1's view may be metres off along
+    # the yard, a near one is held to the fixed floor of the noise (held_height_noise_mm).
+    site = with_cranes(travel_height_mm=1_800.0)
+    settings = AssociationSettings()
+
+    def noise_at(x: float) -> float:
+        crane_localizer = CraneLocalizer(site, x_order=X_ORDER)
+        crane_localizer.step(T0, sightings({"a": (x, 9_000.0, 1_800.0)}, ("c1",)))
+        (position,) = crane_localizer._state.values()  # one crane seen, whichever it is named
+        return position.noise_mm
+
+    xs = [
+        x for x in np.arange(2_000.0, 66_000.0, 500.0) if seen_by(PINHOLES["c1"], (x, 9e3, 1.8e3))
+    ]
+    near, far = noise_at(xs[0]), noise_at(xs[-1])
+    assert near == settings.held_height_noise_mm
+    assert far > 1.5 * settings.held_height_noise_mm
+    assert far < site.floorplan.width_mm  # not the "anywhere along the yard" of no estimate
+
+
 def test_two_longitudinal_views_alone_give_no_height() -> None:
     crane_localizer = localizer()
     (fix,) = crane_localizer.step(T0, sightings({"a": CRANE_1}, ("c1", "c3")))
