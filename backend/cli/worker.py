@@ -19,6 +19,7 @@ import logging
 import os
 import socket
 from pathlib import Path
+from typing import Any
 
 from backend.cli.common import fail, positive_int
 
@@ -42,6 +43,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def run(args: argparse.Namespace) -> int:
+    from celery.signals import task_postrun
     from pydantic import ValidationError
 
     from backend.settings import load_settings
@@ -67,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
         return fail(f"worker: {exc}")
     if args.loglevel != "DEBUG":  # a line per task with its whole result is for debugging
         logging.getLogger("celery.app.trace").setLevel(logging.WARNING)
+        task_postrun.connect(_log_finished, weak=False)
     app = create_celery_app(config)
     worker = app.Worker(
         hostname=args.name or f"forgetrace-{os.getpid()}@{socket.gethostname()}",
@@ -82,3 +85,13 @@ def run(args: argparse.Namespace) -> int:
     worker.start()
     code: int = worker.exitcode or 0
     return code
+
+
+def _log_finished(task_id: str, task: Any, state: str | None = None, **_: Any) -> None:
+    """One short line per finished task instead of Celery's line with the whole result.
+
+    It is written by the pool process before the worker acknowledges the task, so a task
+    without this line has not been acknowledged."""
+    logging.getLogger("forgetrace.worker").info(
+        "Task %s[%s] finished: %s", task.name, task_id, state
+    )

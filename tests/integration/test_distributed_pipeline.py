@@ -15,6 +15,7 @@ name the problem, and the settings refuse a broker that would lose tasks.
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 import signal
@@ -58,6 +59,7 @@ LIMITS = {
 """Short, so a dead worker's task comes back within the test (production: 60 / 90 / 300 s)."""
 KILL_AFTER_TASKS = 40
 RECEIVED = re.compile(r"Task forgetrace\.(\w+)\[([0-9a-f-]+)\] received")
+FINISHED = re.compile(r"Task forgetrace\.(\w+)\[([0-9a-f-]+)\] finished")
 
 
 @pytest.fixture(scope="module")
@@ -115,10 +117,20 @@ class WorkerProcess:
         """Ids of the tasks this worker took, in order."""
         return [match[2] for match in RECEIVED.finditer(self.text())]
 
+    def finished(self) -> set[str]:
+        """Ids of the tasks this worker finished (logged before it acknowledges them)."""
+        return {match[2] for match in FINISHED.finditer(self.text())}
+
     def _ready(self) -> bool:
         if self.process.poll() is not None:
             raise AssertionError(f"the worker exited {self.process.returncode}:\n{self.text()}")
         return " ready." in self.text()
+
+    def freeze(self) -> None:
+        os.killpg(self.process.pid, signal.SIGSTOP)
+
+    def thaw(self) -> None:
+        os.killpg(self.process.pid, signal.SIGCONT)
 
     def kill(self) -> None:
         os.killpg(self.process.pid, signal.SIGKILL)
@@ -154,16 +166,35 @@ def test_a_worker_killed_mid_task_changes_nothing_the_pipeline_produces(
     workers = [first]
     killed: list[str] = []
 
+    app = create_celery_app(config(broker, activity_model))
+
     def kill_mid_task() -> None:
-        """After KILL_AFTER_TASKS tasks, kill the first worker as it takes the next one."""
-        wait_until(lambda: len(first.received()) > KILL_AFTER_TASKS, "tasks done", 120)
-        killed.append(first.received()[-1])
+        """After KILL_AFTER_TASKS tasks, kill the first worker while a task is in its hands.
+
+        The worker is frozen first, so its last task cannot finish between looking and
+        killing; a task the worker has not logged as finished is not acknowledged yet (with
+        late acknowledgement the pool process logs it, then the worker acks). A task
+        that had already finished when the worker froze is let go, and the next one is tried.
+        (The task's result cannot tell: the client forgets each result once it has it.)"""
+
+        def took_more(than: int) -> bool:
+            return len(first.received()) > than
+
+        taken = KILL_AFTER_TASKS
+        while True:
+            wait_until(functools.partial(took_more, taken), "tasks done", 120)
+            first.freeze()
+            taken = len(first.received())
+            last = first.received()[-1]
+            if last not in first.finished():
+                break
+            first.thaw()
+        killed.append(last)
         first.kill()
         workers.append(WorkerProcess("second", broker, activity_model, tmp_path / "second.log"))
 
     killer = threading.Thread(target=kill_mid_task, daemon=True)
     killer.start()
-    app = create_celery_app(config(broker, activity_model))
     try:
         distributed = replay_pipeline(
             run, CeleryPoseEstimator(app, timeout_s=60), CeleryActivityClassifier(app, 60)
