@@ -56,10 +56,23 @@ class LocalizationError(ValueError):
 
 @dataclass(frozen=True)
 class View:
-    """One camera's sighting of one object at one instant: its representative point, px."""
+    """One camera's sighting of one object at one instant: its representative point, px.
+
+    A crane's view may also carry its hinge: the tongs' hinge (the gripper centre keypoint)
+    hangs ``hinge_above_mm`` (the site's ``tong_length_mm``) straight above the representative
+    point, so it is a second sighting of the same vertical line. The projective model's fits of
+    two or more views use it as one more ray, and one view's floor point at a held height is
+    the mean of where the tips and the hinge put it (the hinge is detected more precisely than
+    the arm tips, which are thin and often half hidden; on the twin's held-out days this took
+    the median multi-view error from about 250 to 130 mm). The residual stays the
+    representative points' disagreement. The paper's model ignores the hinge: its constant
+    zhat is biased at height, and the hinge is a tong length higher still.
+    """
 
     camera_id: str
     pixel: tuple[float, float]
+    hinge: tuple[float, float] | None = None
+    hinge_above_mm: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -241,6 +254,7 @@ class HomographyModel:
 
     def locate(self, views: Sequence[View], z_range_mm: tuple[float, float]) -> FloorFix:
         ids = [v.camera_id for v in views]
+        # no hinges (View): eq. 2's constant zhat is biased at height (module docstring)
         z, xy, q = solve_equation3(
             np.array([self._h[i] for i in ids]),
             np.array([self._zhat[i] for i in ids]),
@@ -273,7 +287,16 @@ class ProjectiveModel:
     def locate(self, views: Sequence[View], z_range_mm: tuple[float, float]) -> FloorFix:
         ids = [v.camera_id for v in views]
         pixels = [v.pixel for v in views]
-        point, errors = triangulate(np.array([self._p[i] for i in ids]), np.array(pixels))
+        projections = [self._p[i] for i in ids]
+        sighted = list(pixels)
+        for view in views:
+            if view.hinge is not None:
+                # the hinge is the point (x, y, z + L): P's last column gains L times its third
+                raised = self._p[view.camera_id].copy()
+                raised[:, 3] += view.hinge_above_mm * raised[:, 2]
+                projections.append(raised)
+                sighted.append(view.hinge)
+        point, errors = triangulate(np.array(projections), np.array(sighted))
         low, high = z_range_mm
         z = float(point[2])
         held = min(max(z, low), high)
@@ -299,7 +322,11 @@ class ProjectiveModel:
         )
 
     def floor_at_height(self, view: View, z_mm: float) -> tuple[float, float]:
-        x, y = floor_at_height_projective(self._p[view.camera_id], view.pixel, z_mm)
+        projection = self._p[view.camera_id]
+        x, y = floor_at_height_projective(projection, view.pixel, z_mm)
+        if view.hinge is not None:
+            hx, hy = floor_at_height_projective(projection, view.hinge, z_mm + view.hinge_above_mm)
+            x, y = (x + hx) / 2, (y + hy) / 2
         return float(x), float(y)
 
 
@@ -379,6 +406,8 @@ class Observation:
     camera_id: str
     track_id: int
     pixel: tuple[float, float]
+    hinge: tuple[float, float] | None = None
+    """The gripper centre, px, when the pose model saw it (``View``)."""
 
 
 @dataclass(frozen=True)
@@ -511,6 +540,9 @@ class CraneLocalizer:
         """Per crane, the heights its gripper can be at (a fit outside is not this crane)."""
         self._travel_heights = {
             c.id: c.travel_height_mm for c in self.site.cranes if c.travel_height_mm is not None
+        }
+        self._tong_lengths = {
+            c.id: c.tong_length_mm for c in self.site.cranes if c.tong_length_mm is not None
         }
         self.last_assignment: StepAssignment | None = None
 
@@ -715,7 +747,13 @@ class CraneLocalizer:
         """Where ``group`` puts ``crane`` and what that costs; None if infeasible."""
         assert self.model is not None
         settings = self.settings
-        views = [View(o.camera_id, o.pixel) for o in group]
+        tongs = self._tong_lengths.get(crane)
+        views = [
+            View(o.camera_id, o.pixel)
+            if tongs is None or o.hinge is None
+            else View(o.camera_id, o.pixel, o.hinge, tongs)
+            for o in group
+        ]
         roles = {self._roles[o.camera_id] for o in group}
         last_fix = self._fixes.get(crane)  # continuity is measured from trusted positions
         width, depth = self.site.floorplan.width_mm, self.site.floorplan.depth_mm
@@ -803,6 +841,23 @@ class CraneLocalizer:
         the doubt about its height move it, in the best of the views (a far longitudinal view
         puts a crane anywhere along a few metres of the yard; a near one within centimetres).
         None where the settings give no pixel noise (the fixed noise then holds)."""
+        spreads = self._view_spreads(views, z, crane, last_fix, time)
+        if spreads is None or not any(math.isfinite(v) for v in spreads):
+            return None
+        # never below the fixed noise of a held height: that also covers the floor model's own
+        # error at height, which is not in the sum
+        return max(min(spreads), self.settings.held_height_noise_mm)
+
+    def _view_spreads(
+        self,
+        views: Sequence[View],
+        z: float,
+        crane: str,
+        last_fix: _Position | None,
+        time: datetime,
+    ) -> list[float] | None:
+        """Per view, ``_spread``'s distance (inf where the view cannot be inverted at z); None
+        where the settings give no pixel noise or the height's doubt is unknown."""
         settings = self.settings
         assert self.model is not None
         if settings.pixel_noise_px is None or not self.model.exact_at_height:
@@ -817,7 +872,7 @@ class CraneLocalizer:
         else:
             return None
         low, high = self._z_ranges[crane]
-        best = math.inf
+        spreads = []
         for view in views:
             u, v = view.pixel
             try:
@@ -831,13 +886,12 @@ class CraneLocalizer:
                     for h in (max(low, z - doubt), min(high, z + doubt))
                 ]
             except np.linalg.LinAlgError:
+                spreads.append(math.inf)
                 continue
             pixel_term = max(float(np.hypot(*(np.array(p) - base))) for p in shifts)
             height_term = max(float(np.hypot(*(np.array(p) - base))) for p in heights)
-            best = min(best, math.hypot(pixel_term, height_term))
-        # never below the fixed noise of a held height: that also covers the floor model's own
-        # error at height (the paper's eq. 2 is biased above the floor), which is not in the sum
-        return max(best, settings.held_height_noise_mm) if math.isfinite(best) else None
+            spreads.append(math.hypot(pixel_term, height_term))
+        return spreads
 
     def _order_holds(self, placed_x: Mapping[str, float]) -> bool:
         """Every rail's cranes in their x order (unplaced cranes at their last position)."""
@@ -868,5 +922,13 @@ def observations_from_tracks(tracks: Mapping[str, Sequence[Track]]) -> list[Obse
             point = track.representative_point
             if point is None:
                 continue
-            found.append(Observation(camera_id, track.track_id, (float(point[0]), float(point[1]))))
+            hinge = track.hinge_point
+            found.append(
+                Observation(
+                    camera_id,
+                    track.track_id,
+                    (float(point[0]), float(point[1])),
+                    None if hinge is None else (float(hinge[0]), float(hinge[1])),
+                )
+            )
     return found

@@ -50,6 +50,8 @@ IntArray = NDArray[np.int64]
 
 MIN_KEYPOINT_CONFIDENCE = 0.5
 """A keypoint with at least this confidence counts as seen."""
+GRIPPER_CENTRE = 0
+"""Keypoint slot of a crane's gripper centre (the tongs' hinge)."""
 ARM_TIPS = (1, 2)
 """Keypoint slots of the crane's left and right arm tips (``CRANE_KEYPOINTS``)."""
 DOOR_EDGES = (0, 1)
@@ -73,6 +75,19 @@ def representative_point(
     if np.any(chosen[:, 2] < min_confidence):
         return None
     result: FloatArray = chosen[:, :2].mean(axis=0)
+    return result
+
+
+def hinge_point(
+    class_id: int, keypoints: ArrayLike, min_confidence: float = MIN_KEYPOINT_CONFIDENCE
+) -> FloatArray | None:
+    """A crane's gripper centre (the tongs' hinge) in pixels, (2,), or None if not seen."""
+    marks = np.asarray(keypoints, dtype=np.float64)
+    if class_id != CRANE or marks.shape[0] <= GRIPPER_CENTRE:
+        return None
+    if marks[GRIPPER_CENTRE, 2] < min_confidence:
+        return None
+    result: FloatArray = marks[GRIPPER_CENTRE, :2].copy()
     return result
 
 
@@ -239,6 +254,11 @@ class Track:
     def representative_point(self) -> FloatArray | None:
         """The paper's p (eq. 2), px: midpoint of arm tips or door edges; None if unseen."""
         return representative_point(self.class_id, self.keypoints)
+
+    @property
+    def hinge_point(self) -> FloatArray | None:
+        """A crane's gripper centre, px, straight above its representative point; or None."""
+        return hinge_point(self.class_id, self.keypoints)
 
 
 class Tracker(Protocol):

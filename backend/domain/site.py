@@ -147,6 +147,16 @@ class Crane(_SiteModel):
             "that only agree above it are not this crane. Unset: the floorplan's height."
         ),
     )
+    tong_length_mm: float | None = Field(
+        default=None,
+        gt=0,
+        description=(
+            "From the tongs' hinge (the pose model's gripper centre) down to the midpoint of the "
+            "arm tips. Hanging tongs put the hinge straight above the representative point, so "
+            "each view's hinge is a second sighting of the crane that multi-view fixes use too. "
+            "Unset: fixes use the arm tips only."
+        ),
+    )
 
 
 class FurnaceDoor(_SiteModel):

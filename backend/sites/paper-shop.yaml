@@ -84,11 +84,13 @@ cranes:
     rail: bay-1
     travel_height_mm: 1800
     max_height_mm: 4500
+    tong_length_mm: 1800
   - id: crane-2
     name: Crane 2
     rail: bay-1
     travel_height_mm: 1800
     max_height_mm: 4500
+    tong_length_mm: 1800
 # Cranes on one rail set cannot pass each other, so their order along x names them: crane-2
 # works the low-x end (furnace 1), crane-1 the forging end.
 rail_order:

@@ -139,6 +139,58 @@ def test_projective_floor_at_known_height_inverts_the_camera_exactly() -> None:
         np.testing.assert_allclose(xy, point[:2], atol=1e-6)
 
 
+def hinged_views(point: Sequence[float], cameras: Sequence[str]) -> list[View]:
+    """Each camera's view of ``point`` with the hinge a tong length above it."""
+    hinge = (point[0], point[1], point[2] + TONG_LENGTH_MM)
+    return [View(c, pixel(c, point), pixel(c, hinge), TONG_LENGTH_MM) for c in cameras]
+
+
+def test_the_hinge_joins_the_triangulation_and_pulls_back_a_fix_whose_tips_are_off() -> None:
+    point = (33_000.0, 9_000.0, 2_000.0)
+    model = ProjectiveModel(SITE.cameras)
+    exact = model.locate(hinged_views(point, ("c1", "c3")), Z_RANGE)
+    assert (exact.x_mm, exact.y_mm, exact.z_mm) == pytest.approx(point, abs=1e-3)
+    assert exact.cameras == ("c1", "c3")
+
+    # the transverse view's arm tips 4 px off (thin, half hidden); its hinge seen right
+    views = hinged_views(point, ("c1", "c3"))
+    u, v = views[1].pixel
+    off = [views[0], View("c3", (u + 4.0, v), views[1].hinge, TONG_LENGTH_MM)]
+    tips_only = model.locate([View(w.camera_id, w.pixel) for w in off], Z_RANGE)
+    with_hinge = model.locate(off, Z_RANGE)
+    error = {
+        name: float(np.hypot(fix.x_mm - point[0], fix.y_mm - point[1]))
+        for name, fix in (("tips only", tips_only), ("with hinge", with_hinge))
+    }
+    assert error["with hinge"] < 0.6 * error["tips only"], error
+    # the residual is still the representative points' disagreement
+    assert with_hinge.residual_mm > 0
+
+
+def test_one_views_floor_point_is_the_mean_of_its_tips_and_its_hinge() -> None:
+    point = (33_000.0, 9_000.0, 2_000.0)
+    model = ProjectiveModel(SITE.cameras)
+    (view,) = hinged_views(point, ("c3",))
+    assert model.floor_at_height(view, point[2]) == pytest.approx(point[:2], abs=1e-3)
+    u, v = view.pixel
+    tips_off = View("c3", (u + 4.0, v))
+    hinged = View("c3", (u + 4.0, v), view.hinge, TONG_LENGTH_MM)
+    alone = np.hypot(*(np.array(model.floor_at_height(tips_off, point[2])) - point[:2]))
+    helped = np.hypot(*(np.array(model.floor_at_height(hinged, point[2])) - point[:2]))
+    assert helped == pytest.approx(alone / 2, rel=0.05)
+
+
+def test_the_papers_model_ignores_the_hinge() -> None:
+    point = (33_000.0, 9_000.0, 2_000.0)
+    model = HomographyModel(SITE.cameras)
+    plain = model.locate(views_of(point, ("c1", "c3")), Z_RANGE)
+    assert model.locate(hinged_views(point, ("c1", "c3")), Z_RANGE) == plain
+    (view,) = hinged_views(point, ("c3",))
+    assert model.floor_at_height(view, 1_800.0) == model.floor_at_height(
+        View("c3", view.pixel), 1_800.0
+    )
+
+
 @pytest.mark.parametrize("cameras", [("c1", "c3"), ("c2", "c3"), ("c1", "c2", "c3")])
 def test_the_papers_model_is_exact_for_a_point_on_the_floor(cameras: tuple[str, ...]) -> None:
     point = (33_000.0, 9_000.0, 0.0)
@@ -239,14 +291,24 @@ def test_the_site_file_selects_the_model_and_projective_is_the_default() -> None
 
 X_ORDER = {"bay-1": ("crane-2", "crane-1")}
 """The twin parks crane-2 at the low-x end: the site's ``rail_order`` says so too."""
+TONG_LENGTH_MM = 1_800.0
+"""The twin's tongs: the hinge hangs this far above the arm tips."""
 CRANE_2 = (20_000.0, 8_000.0, 1_800.0)
 CRANE_1 = (42_000.0, 13_000.0, 2_500.0)
 
 
-def crane_track(track_id: int, at: tuple[float, float], *, class_id: int = CRANE) -> Track:
-    """A matched, confirmed track whose arm tips' midpoint is ``at`` (px)."""
+def crane_track(
+    track_id: int,
+    at: tuple[float, float],
+    *,
+    class_id: int = CRANE,
+    hinge: tuple[float, float] | None = None,
+) -> Track:
+    """A matched, confirmed track whose arm tips' midpoint is ``at`` (px), with the gripper
+    centre at ``hinge`` (None: unseen, confidence 0)."""
     u, v = at
-    keypoints = np.array([[u, v - 40.0, 1.0], [u - 4.0, v, 1.0], [u + 4.0, v, 1.0]])
+    hu, hv, seen = (u, v - 40.0, 0.0) if hinge is None else (*hinge, 1.0)
+    keypoints = np.array([[hu, hv, seen], [u - 4.0, v, 1.0], [u + 4.0, v, 1.0]])
     return Track(
         track_id=track_id,
         class_id=class_id,
@@ -263,12 +325,21 @@ def crane_track(track_id: int, at: tuple[float, float], *, class_id: int = CRANE
 def sightings(
     cranes: dict[str, tuple[float, float, float]], cameras: Sequence[str], first_id: int = 1
 ) -> dict[str, list[Track]]:
-    """Per camera, one track per crane it sees (ids in the order given)."""
+    """Per camera, one track per crane it sees (ids in the order given), with its hinge where
+    the camera sees that too."""
     tracks: dict[str, list[Track]] = {}
     for camera in cameras:
         seen = [p for p in cranes.values() if seen_by(PINHOLES[camera], p)]
-        tracks[camera] = [crane_track(first_id + k, pixel(camera, p)) for k, p in enumerate(seen)]
+        tracks[camera] = [
+            crane_track(first_id + k, pixel(camera, p), hinge=hinge_pixel(camera, p))
+            for k, p in enumerate(seen)
+        ]
     return tracks
+
+
+def hinge_pixel(camera: str, point: Sequence[float]) -> tuple[float, float] | None:
+    hinge = (point[0], point[1], point[2] + TONG_LENGTH_MM)
+    return pixel(camera, hinge) if seen_by(PINHOLES[camera], hinge) else None
 
 
 def localizer(
@@ -341,10 +412,23 @@ def test_before_any_fix_one_view_assumes_the_initial_height() -> None:
     assert (alone.x, alone.y) == pytest.approx(expected)
 
 
-def with_cranes(**changes: float) -> Site:
-    """SITE with every crane's ``changes`` (travel_height_mm, max_height_mm)."""
+def with_cranes(**changes: float | None) -> Site:
+    """SITE with every crane's ``changes`` (travel_height_mm, max_height_mm, tong_length_mm)."""
     cranes = tuple(c.model_copy(update=changes) for c in SITE.cranes)
     return SITE.model_copy(update={"cranes": cranes})
+
+
+def test_the_localizer_uses_the_hinge_only_where_the_site_gives_the_tong_length() -> None:
+    tracks = sightings({"a": CRANE_1}, ("c1", "c3"))
+    for (track,) in tracks.values():  # every hinge 6 px off: the fix shows whether it is used
+        track.keypoints[0, :2] += (6.0, 0.0)
+    without = CraneLocalizer(with_cranes(tong_length_mm=None), x_order=X_ORDER)
+    (fact,) = without.step(T0, tracks)
+    assert (fact.x, fact.y, fact.z) == pytest.approx(CRANE_1, abs=1e-2)
+    with_tongs = CraneLocalizer(with_cranes(tong_length_mm=TONG_LENGTH_MM), x_order=X_ORDER)
+    (fact,) = with_tongs.step(T0, tracks)
+    assert fact.quality == "multi_view"
+    assert float(np.hypot(fact.x - CRANE_1[0], fact.y - CRANE_1[1])) > 10.0
 
 
 def test_before_any_fix_one_view_assumes_the_cranes_travel_height_from_the_site() -> None:

@@ -99,6 +99,7 @@ def test_default_site_is_the_papers_shop() -> None:
     assert site.thresholds.delta_mm == 800
     assert site.thresholds.handling_height_mm == 1000  # the gripper comes down to handle
     assert {(c.travel_height_mm, c.max_height_mm) for c in site.cranes} == {(1800, 4500)}
+    assert {c.tong_length_mm for c in site.cranes} == {1800}  # the twin's tongs
     assert site.localization is None
     assert site.floor_model_name == "projective", "every camera of the default site has its P"
     assert site.cranes_along_x() == {"bay-1": ("crane-2", "crane-1")}
@@ -503,6 +504,12 @@ def test_site_models_are_frozen() -> None:
             "at least 1 item",
         ),
         (
+            edited("rail: bay-1}", "rail: bay-1, tong_length_mm: 0}"),
+            line_of(SMALL_SITE, "id: crane-1"),
+            "cranes[0].tong_length_mm",
+            "greater than 0",
+        ),
+        (
             edited("{id: crane-1,", "{id: crane 1,"),
             line_of(SMALL_SITE, "id: crane-1"),
             "cranes[0].id",
@@ -548,6 +555,7 @@ def test_site_models_are_frozen() -> None:
         "negative-extent",
         "nan-threshold",
         "no-cranes",
+        "tong-length-zero",
         "bad-crane-id",
         "missing-section",
         "duplicate-top-level-key",

@@ -15,6 +15,7 @@ from workers.detections import CRANE, DOOR, Detections, DetectionsError
 from workers.tracking import (
     KalmanBoxFilter,
     SortTracker,
+    hinge_point,
     iou_matrix,
     linear_assignment,
     representative_point,
@@ -191,6 +192,15 @@ def test_the_representative_point_is_the_midpoint_of_arm_tips_or_door_edges() ->
     one_tip = crane.copy()
     one_tip[2, 2] = 0.1
     assert representative_point(CRANE, one_tip) is None
+
+
+def test_the_hinge_is_a_cranes_gripper_centre_when_the_model_saw_it() -> None:
+    crane = np.array([[50.0, 10.0, 0.7], [40.0, 100.0, 0.9], [60.0, 104.0, 0.8]])
+    assert hinge_point(CRANE, crane).tolist() == [50.0, 10.0]  # type: ignore[union-attr]
+    unseen = crane.copy()
+    unseen[0, 2] = 0.2
+    assert hinge_point(CRANE, unseen) is None
+    assert hinge_point(DOOR, crane) is None  # a door has no hinge point
 
 
 # --- the Kalman filter and SORT -----------------------------------------------------------
