@@ -841,23 +841,6 @@ class CraneLocalizer:
         the doubt about its height move it, in the best of the views (a far longitudinal view
         puts a crane anywhere along a few metres of the yard; a near one within centimetres).
         None where the settings give no pixel noise (the fixed noise then holds)."""
-        spreads = self._view_spreads(views, z, crane, last_fix, time)
-        if spreads is None or not any(math.isfinite(v) for v in spreads):
-            return None
-        # never below the fixed noise of a held height: that also covers the floor model's own
-        # error at height, which is not in the sum
-        return max(min(spreads), self.settings.held_height_noise_mm)
-
-    def _view_spreads(
-        self,
-        views: Sequence[View],
-        z: float,
-        crane: str,
-        last_fix: _Position | None,
-        time: datetime,
-    ) -> list[float] | None:
-        """Per view, ``_spread``'s distance (inf where the view cannot be inverted at z); None
-        where the settings give no pixel noise or the height's doubt is unknown."""
         settings = self.settings
         assert self.model is not None
         if settings.pixel_noise_px is None or not self.model.exact_at_height:
@@ -872,7 +855,7 @@ class CraneLocalizer:
         else:
             return None
         low, high = self._z_ranges[crane]
-        spreads = []
+        best = math.inf
         for view in views:
             u, v = view.pixel
             try:
@@ -886,12 +869,13 @@ class CraneLocalizer:
                     for h in (max(low, z - doubt), min(high, z + doubt))
                 ]
             except np.linalg.LinAlgError:
-                spreads.append(math.inf)
                 continue
             pixel_term = max(float(np.hypot(*(np.array(p) - base))) for p in shifts)
             height_term = max(float(np.hypot(*(np.array(p) - base))) for p in heights)
-            spreads.append(math.hypot(pixel_term, height_term))
-        return spreads
+            best = min(best, math.hypot(pixel_term, height_term))
+        # never below the fixed noise of a held height: that also covers the floor model's own
+        # error at height (the paper's eq. 2 is biased above the floor), which is not in the sum
+        return max(best, settings.held_height_noise_mm) if math.isfinite(best) else None
 
     def _order_holds(self, placed_x: Mapping[str, float]) -> bool:
         """Every rail's cranes in their x order (unplaced cranes at their last position)."""
