@@ -34,6 +34,7 @@ from backend.api.analytics_schemas import (
     TransitView,
     Utilization,
 )
+from backend.api.query_types import Instant
 from backend.api.roles import Permission, require
 from backend.api.schemas import Problem
 from backend.domain.analytics import (
@@ -72,11 +73,11 @@ ERRORS: dict[int | str, dict[str, Any]] = {
 }
 
 Since = Annotated[
-    datetime | None,
+    Instant | None,
     Query(description="Window start, ISO 8601 with offset; default: 24 h before `until`."),
 ]
 Until = Annotated[
-    datetime | None,
+    Instant | None,
     Query(description="Window end, ISO 8601 with offset; default and latest: now."),
 ]
 By = Annotated[

@@ -28,13 +28,15 @@ from fastapi.responses import JSONResponse
 
 from backend.api.analytics import analytics_router
 from backend.api.commands import commands_router
+from backend.api.contract import allow_every_method, document_shared_answers
 from backend.api.exports import exports_router
 from backend.api.headers import SecurityHeaders
 from backend.api.history import history_router
-from backend.api.ingest import ingest_router
+from backend.api.ingest import ingest_item_schemas, ingest_router
 from backend.api.live import LiveStream, live_router
 from backend.api.login_limit import LoginLimiter
 from backend.api.operations import RequestObserver, operations_router
+from backend.api.query_types import Instant
 from backend.api.roles import Permission, require
 from backend.api.schemas import Health, SiteView, StateView
 from backend.api.sessions import sessions_router
@@ -114,6 +116,8 @@ def create_app(
     app.add_middleware(RequestObserver, metrics=metrics)
     app.add_exception_handler(StoreUnavailable, _store_unavailable)
     app.add_exception_handler(SchemaNotReady, _store_unavailable)
+    allow_every_method(app)
+    document_shared_answers(app, ingest_item_schemas()[2])
     app.include_router(sessions_router(users, login_limiter or LoginLimiter()))
     app.include_router(ingest_router(store, tokens, metrics=metrics))
     app.include_router(commands_router(store, projector, site, clock or _utc_now, metrics))
@@ -143,7 +147,7 @@ def create_app(
     @app.get("/api/state", response_model=StateView, tags=["state"], dependencies=readers)
     def state(
         at: Annotated[
-            datetime | None,
+            Instant | None,
             Query(description="An ISO 8601 instant with offset; omitted: the live state."),
         ] = None,
     ) -> StateView:

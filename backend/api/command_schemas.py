@@ -12,7 +12,9 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
-from backend.domain.events import EntityId, Millimetres
+from backend.api.query_types import JsonInteger
+from backend.api.query_types import StrictMillimetres as Millimetres
+from backend.domain.events import EntityId
 
 Reason = Annotated[
     str,
@@ -20,7 +22,7 @@ Reason = Annotated[
     Field(description="Why: required, recorded with the fact and shown in its history."),
 ]
 BasedOn = Annotated[
-    int,
+    JsonInteger,
     Field(
         ge=0,
         description=(

@@ -86,9 +86,10 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
     403: {"model": Problem, "description": "Not an operator, or a cookie without its CSRF token."},
     409: {
         "model": CommandConflict,
-        "description": "The state changed since `based_on`, or the "
-        "FSM refuses the command on the current state.",
+        "description": "The state changed since `based_on` (or `based_on` is beyond the "
+        "log's head), or the FSM refuses the command on the current state.",
     },
+    404: {"model": Problem, "description": "The site has no such crane."},
     422: {"description": "An invalid command: each `detail` entry's `loc` names the field."},
     503: {"model": Problem, "description": "The store is unreachable or the log too busy: retry."},
 }
@@ -133,11 +134,14 @@ def commands_router(
         for _ in range(MAX_ATTEMPTS):
             projector.catch_up()
             state, position = projector.folded()
-            if based_on > position:
-                raise _invalid(
-                    "based_on",
-                    f"position {based_on} is beyond the log's head ({position}): "
-                    "take it from GET /api/state",
+            if based_on > position:  # a state this server has not reached: decide again
+                return _conflict(
+                    CommandConflict(
+                        detail=f"based_on: position {based_on} is beyond the log's head "
+                        f"({position}): take it from GET /api/state",
+                        conflict="stale",
+                        position=position,
+                    )
                 )
             now = normalize(clock())
             fact = build(now if state.at is None or now >= state.at else state.at)
@@ -192,7 +196,10 @@ def commands_router(
 
     def known_crane(crane: str) -> None:
         if crane not in site.crane_ids:
-            raise _invalid("crane", f"site {site.name!r} has no crane {crane!r}")
+            raise HTTPException(
+                status_code=status.HTTP_404_NOT_FOUND,
+                detail=f"site {site.name!r} has no crane {crane!r}",
+            )
 
     def on_floor(x: float, y: float) -> None:
         plan = site.floorplan

@@ -36,9 +36,16 @@ from backend.api.history_schemas import (
     TrajectoryPoint,
     WorkpieceHistory,
 )
+from backend.api.query_types import EventType, Instant
 from backend.api.roles import Permission, require
 from backend.api.schemas import EventPage, LoggedFact, Problem, WorkpieceView
-from backend.domain.events import DERIVED_TYPES, FACT_TYPES, CranePosition, DerivedEvent
+from backend.domain.events import (
+    DERIVED_TYPES,
+    FACT_TYPES,
+    CranePosition,
+    DerivedEvent,
+    EntityId,
+)
 from backend.domain.history import EventFilter, downsample, subjects, workpiece_life
 from backend.domain.projection import workpiece_json
 from backend.domain.site import Site
@@ -65,22 +72,29 @@ _INVALID: dict[int | str, dict[str, Any]] = {
 def history_router(store: EventStore, projector: LiveProjector, site: Site) -> APIRouter:
     router = APIRouter(tags=["events"], dependencies=[Depends(require(Permission.READ))])
 
-    @router.get("/api/events", response_model=EventPage, responses=_INVALID)
+    @router.get(
+        "/api/events",
+        response_model=EventPage,
+        responses={
+            **_INVALID,
+            404: {"model": Problem, "description": "The site has no such crane."},
+        },
+    )
     def events(
         type_: Annotated[
-            list[str] | None,
+            list[EventType] | None,
             Query(
                 alias="type",
                 description="Recorded fact or derived event types (repeat for several); a fact "
                 "matches if it is of one or derives one.",
             ),
         ] = None,
-        crane: Annotated[str | None, Query(description="Facts concerning this crane.")] = None,
+        crane: Annotated[EntityId | None, Query(description="Facts concerning this crane.")] = None,
         workpiece: Annotated[
-            str | None, Query(description="Facts concerning this workpiece.")
+            EntityId | None, Query(description="Facts concerning this workpiece.")
         ] = None,
-        since: Annotated[datetime | None, Query(description="Floor time from (inclusive).")] = None,
-        until: Annotated[datetime | None, Query(description="Floor time to (inclusive).")] = None,
+        since: Annotated[Instant | None, Query(description="Floor time from (inclusive).")] = None,
+        until: Annotated[Instant | None, Query(description="Floor time to (inclusive).")] = None,
         after: Annotated[
             int | None, Query(ge=0, description="Start after this log position.")
         ] = None,
@@ -94,7 +108,10 @@ def history_router(store: EventStore, projector: LiveProjector, site: Site) -> A
             known = ", ".join((*FACT_TYPES, *DERIVED_TYPES))
             raise _invalid("type", f"unknown type(s) {', '.join(unknown)}; expected {known}")
         if crane is not None and crane not in site.crane_ids:
-            raise _invalid("crane", f"site {site.name!r} has no crane {crane!r}")
+            raise HTTPException(
+                status_code=status.HTTP_404_NOT_FOUND,
+                detail=f"site {site.name!r} has no crane {crane!r}",
+            )
         start, end = _time_range(since, until)
         wanted = EventFilter(types, crane, workpiece, start, end)
         fingerprint = _fingerprint(wanted)
@@ -213,11 +230,11 @@ def history_router(store: EventStore, projector: LiveProjector, site: Site) -> A
     def crane_trajectory(
         crane: Annotated[str, Path(description="A crane of the site, e.g. crane-1.")],
         since: Annotated[
-            datetime | None,
+            Instant | None,
             Query(description="From (inclusive); default: one hour before the end."),
         ] = None,
         until: Annotated[
-            datetime | None,
+            Instant | None,
             Query(description="To (inclusive); default: the newest position."),
         ] = None,
         max_points: Annotated[

@@ -55,7 +55,18 @@ _fact_adapter: TypeAdapter[Fact] = TypeAdapter(Fact)
 _position_adapter: TypeAdapter[CranePosition] = TypeAdapter(CranePosition)
 
 
-def _batch_body(key: str, description: str) -> dict[str, Any]:
+def ingest_item_schemas() -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+    """The JSON schemas of a fact and of a crane position, and the components they refer to
+    (``backend.api.contract`` adds those to the OpenAPI description)."""
+    template = "#/components/schemas/{model}"
+    fact = _fact_adapter.json_schema(ref_template=template)
+    components = fact.pop("$defs", {})
+    position = _position_adapter.json_schema(ref_template=template)
+    components.update(position.pop("$defs", {}))
+    return fact, position, components
+
+
+def _batch_body(key: str, description: str, item: dict[str, Any]) -> dict[str, Any]:
     """The request body's OpenAPI description (the body is parsed by hand, see the module)."""
     schema = {
         "type": "object",
@@ -65,7 +76,7 @@ def _batch_body(key: str, description: str) -> dict[str, Any]:
             key: {
                 "type": "array",
                 "maxItems": MAX_BATCH_ITEMS,
-                "items": {"type": "object"},
+                "items": item,
                 "description": description,
             }
         },
@@ -91,6 +102,9 @@ def ingest_router(
     metrics: Metrics | None = None,
 ) -> APIRouter:
     router = APIRouter(prefix="/api/ingest", tags=["ingest"])
+    fact_item, position_item, _ = ingest_item_schemas()
+    fact_item.update(type="object", required=["type"])  # a fact names its type; a position may not
+    position_item["required"] = [k for k in position_item.get("required", []) if k != "type"]
     ingest_scope = Depends(token_with_scope(tokens, "ingest"))
 
     @router.post(
@@ -98,7 +112,9 @@ def ingest_router(
         response_model=FactsIngested,
         responses={**_ERRORS, 409: {"model": EventIdConflict}},
         openapi_extra=_batch_body(
-            "facts", "Recorded facts in DESIGN.md's JSON forms, each with `type`; `id` optional."
+            "facts",
+            "Recorded facts in DESIGN.md's JSON forms, each with `type`; `id` optional.",
+            fact_item,
         ),
     )
     async def ingest_facts(
@@ -140,7 +156,9 @@ def ingest_router(
         response_model=TelemetryIngested,
         responses=_ERRORS,
         openapi_extra=_batch_body(
-            "positions", "CranePosition objects (`type` may be left out): crane, time, x, y, z."
+            "positions",
+            "CranePosition objects (`type` may be left out): crane, time, x, y, z.",
+            position_item,
         ),
     )
     async def ingest_telemetry(
@@ -228,9 +246,23 @@ class _ItemInvalid(Exception):
         self.errors = errors
 
 
+def _booleans_in(value: object, loc: Loc) -> list[dict[str, Any]]:
+    """An error per ``true`` or ``false`` in an item: no fact has a boolean field, and lax
+    parsing would read one as the number 1 or 0."""
+    if isinstance(value, bool):
+        return [_error(loc, f"{str(value).lower()} is not a number or a string", "bool_refused")]
+    if isinstance(value, dict):
+        return [e for key, inner in value.items() for e in _booleans_in(inner, (*loc, str(key)))]
+    if isinstance(value, list):
+        return [e for k, inner in enumerate(value) for e in _booleans_in(inner, (*loc, k))]
+    return []
+
+
 def _validate_fact(item: object, loc: Loc) -> Fact:
     if not isinstance(item, dict):
         raise _ItemInvalid([_error(loc, "expected a JSON object", "dict_type")])
+    if booleans := _booleans_in(item, loc):
+        raise _ItemInvalid(booleans)
     kind = item.get("type")
     if kind not in FACT_TYPES:
         if kind in DERIVED_TYPES:
@@ -248,6 +280,8 @@ def _validate_fact(item: object, loc: Loc) -> Fact:
 def _validate_position(item: object, loc: Loc) -> CranePosition:
     if not isinstance(item, dict):
         raise _ItemInvalid([_error(loc, "expected a JSON object", "dict_type")])
+    if booleans := _booleans_in(item, loc):
+        raise _ItemInvalid(booleans)
     try:
         return _position_adapter.validate_python(item)
     except ValidationError as exc:

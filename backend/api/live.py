@@ -44,11 +44,12 @@ from contextlib import asynccontextmanager
 from dataclasses import dataclass
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, FastAPI, Header, Query
+from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Query, status
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import StreamingResponse
 
 from backend.api.roles import Permission, require
+from backend.api.schemas import Problem
 from backend.domain.events import CranePosition
 from backend.domain.fsm import ShopState
 from backend.domain.history import subjects
@@ -359,6 +360,10 @@ def live_router(store: EventStore, stream: LiveStream) -> APIRouter:
                 "content": {"text/event-stream": {}},
                 "description": "Server-Sent Events: `state`, `telemetry`, heartbeats.",
             },
+            409: {
+                "model": Problem,
+                "description": "A cursor beyond the log's head: `detail` names it.",
+            },
             422: {"description": "A bad cursor: `detail` names `after` or `Last-Event-ID`."},
         },
     )
@@ -368,28 +373,28 @@ def live_router(store: EventStore, stream: LiveStream) -> APIRouter:
             Query(ge=0, description="Start after this log position (GET /api/state's)."),
         ] = None,
         last_event_id: Annotated[
-            str | None,
+            str,
             Header(
                 alias="Last-Event-ID",
+                pattern=r"^ *[0-9]{0,18} *$",
                 description="The last `id:` seen; sent by the browser on a reconnect.",
             ),
-        ] = None,
+        ] = "",
     ) -> StreamingResponse:
         """The live stream of state changes, derived events and crane telemetry."""
         head = await asyncio.to_thread(store.head)
         start = head if after is None else after
         where = "after"
-        if last_event_id is not None and last_event_id.strip():
+        if last_event_id.strip():
             where = "Last-Event-ID"
             text = last_event_id.strip()
             if not text.isdigit():
                 raise _invalid("header", where, f"{text[:40]!r} is not a position of the log")
             start = int(text)
-        if start > head:
-            raise _invalid(
-                "header" if where == "Last-Event-ID" else "query",
-                where,
-                f"position {start} is beyond the log's head ({head})",
+        if start > head:  # a position nobody has been sent yet: it conflicts with the log
+            raise HTTPException(
+                status_code=status.HTTP_409_CONFLICT,
+                detail=f"{where}: position {start} is beyond the log's head ({head})",
             )
         return StreamingResponse(
             stream.stream(start),

@@ -18,7 +18,7 @@ import json
 import uuid
 from collections.abc import Iterator
 from datetime import datetime
-from typing import Annotated, Any, Literal, TypeAlias
+from typing import Annotated, Any, Literal, TypeAlias, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
@@ -178,30 +178,22 @@ Fact: TypeAlias = Annotated[
     | CranePosition,
     Field(discriminator="type"),
 ]
-FACT_TYPES: tuple[str, ...] = (
+FactType: TypeAlias = Literal[
     "ActivityObserved",
     "WorkpieceRegistered",
     "WorkpieceDispatched",
     "CraneFailed",
     "CraneRecovered",
     "CranePosition",
-)
+]
+FACT_TYPES: tuple[str, ...] = get_args(FactType)
 _fact_adapter: TypeAdapter[Fact] = TypeAdapter(Fact)
 
 
 DerivedType: TypeAlias = Literal[
     "Grasp", "Release", "None", "Fail", "RecoverIdle", "RecoverHolding", "Incoming", "Outgoing"
 ]
-DERIVED_TYPES: tuple[str, ...] = (
-    "Grasp",
-    "Release",
-    "None",
-    "Fail",
-    "RecoverIdle",
-    "RecoverHolding",
-    "Incoming",
-    "Outgoing",
-)
+DERIVED_TYPES: tuple[str, ...] = get_args(DerivedType)
 
 
 class DerivedEvent(_Model):

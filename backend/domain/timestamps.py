@@ -10,7 +10,7 @@ from __future__ import annotations
 from datetime import UTC, datetime, timedelta
 from typing import Annotated
 
-from pydantic import AfterValidator, BeforeValidator, PlainSerializer
+from pydantic import AfterValidator, BeforeValidator, Field, PlainSerializer
 
 EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
 
@@ -59,10 +59,32 @@ def _text_or_datetime(value: object) -> object:
     return value
 
 
+FIRST_YEAR, LAST_YEAR = 1970, 2999
+"""Floor times are written with a year in [FIRST_YEAR, LAST_YEAR]: a year-1 or year-9999 time
+is a client's mistake, and the arithmetic around instants (a millisecond before, a day after)
+must never overflow. The year as written, so that the OpenAPI pattern can state the rule."""
+YEAR_PATTERN = r"^(19[7-9][0-9]|2[0-9]{3})-"
+
+
+def within_floor_range(value: datetime) -> datetime:
+    """``value`` if its year as written is in [FIRST_YEAR, LAST_YEAR], else a ValueError that
+    says so (naive: the ``NaiveTimeError`` of ``normalize``)."""
+    if value.tzinfo is None or value.utcoffset() is None:
+        normalize(value)
+    if not FIRST_YEAR <= value.year <= LAST_YEAR:
+        raise ValueError(
+            f"{value.isoformat()} is outside the times forgetrace takes "
+            f"(years {FIRST_YEAR} to {LAST_YEAR})"
+        )
+    return value
+
+
 UtcTime = Annotated[
     datetime,
     BeforeValidator(_text_or_datetime),
+    AfterValidator(within_floor_range),  # on the year as written: before normalize
     AfterValidator(normalize),
+    Field(json_schema_extra={"pattern": YEAR_PATTERN}),
     PlainSerializer(format_time, return_type=str, when_used="json"),
 ]
 """A pydantic field type: aware, UTC, millisecond precision, serialised as ``...sssZ``."""

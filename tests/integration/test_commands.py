@@ -276,10 +276,8 @@ def test_a_cookie_request_without_the_csrf_token_is_refused(
     [
         ("register", {"workpiece": "WP1", "x": 90_000.0, "y": 3_000.0}, "x"),
         ("register", {"workpiece": "WP1", "x": 5_000.0, "y": -1.0}, "y"),
-        ("fail", {"crane": "crane-9"}, "crane"),
         ("recover", {"crane": "crane-1", "to": "idle", "x": 5_000.0}, "y"),
         ("recover", {"crane": "crane-1", "to": "holding"}, "workpiece"),
-        ("fail", {"crane": "crane-1", "based_on": 7}, "based_on"),
     ],
 )
 def test_an_invalid_command_is_refused_naming_the_field(
@@ -289,6 +287,26 @@ def test_an_invalid_command_is_refused_naming_the_field(
 
     assert answer.status_code == 422, answer.text
     assert any(error["loc"][-1] == field for error in answer.json()["detail"]), answer.text
+
+
+@sqlite_only
+@pytest.mark.parametrize(
+    ("body", "status", "why"),
+    [
+        ({"crane": "crane-9"}, 404, "no crane 'crane-9'"),  # the site has no such crane
+        ({"crane": "crane-1", "based_on": 7}, 409, "position 7 is beyond the log's head"),
+    ],
+    ids=["unknown-crane", "based-on-the-future"],
+)
+def test_a_command_on_what_does_not_exist_is_404_or_stale(
+    client: TestClient, olga: dict[str, str], body: Json, status: int, why: str
+) -> None:
+    answer = post(client, olga, "fail", {"reason": "r", "based_on": 0, **body})
+
+    assert answer.status_code == status, answer.text
+    assert why in answer.json()["detail"]
+    if status == 409:
+        assert answer.json()["conflict"] == "stale"
 
 
 @pytest.mark.parametrize(

@@ -185,10 +185,17 @@ def test_the_old_after_parameter_still_pages(client: TestClient) -> None:
         ({"since": format_time(at(60)), "until": format_time(at(30))}, "until"),
         ({"since": "2024-10-01T06:00:00"}, "since"),
         ({"type": "Teleport"}, "type"),
-        ({"crane": "crane-9"}, "crane"),
+        ({"crane": "crane 9"}, "crane"),
         ({"cursor": "x", "after": 1}, "cursor"),
     ],
-    ids=["bad-cursor", "until-before-since", "naive-time", "unknown-type", "unknown-crane", "both"],
+    ids=[
+        "bad-cursor",
+        "until-before-since",
+        "naive-time",
+        "unknown-type",
+        "malformed-crane",
+        "both",
+    ],
 )
 @sqlite_only
 def test_bad_log_requests_are_refused_naming_the_parameter(
@@ -198,6 +205,14 @@ def test_bad_log_requests_are_refused_naming_the_parameter(
 
     assert answer.status_code == 422, answer.text
     assert field in answer.text
+
+
+@sqlite_only
+def test_the_log_of_a_crane_the_site_lacks_is_404(client: TestClient) -> None:
+    answer = client.get("/api/events", params={"crane": "crane-9"})
+
+    assert answer.status_code == 404, answer.text
+    assert "no crane 'crane-9'" in answer.text
 
 
 @sqlite_only

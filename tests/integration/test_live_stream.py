@@ -224,8 +224,8 @@ def test_a_bad_last_event_id_is_refused_naming_it(browser: httpx2.Client) -> Non
 def test_a_cursor_beyond_the_head_is_refused(browser: httpx2.Client) -> None:
     answer = browser.get("/api/live", params={"after": 99})
 
-    assert answer.status_code == 422
-    assert "beyond" in answer.text
+    assert answer.status_code == 409  # a position nobody was sent: it conflicts with the log
+    assert "after: position 99 is beyond the log's head" in answer.text
 
 
 @sqlite_only

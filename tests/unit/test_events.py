@@ -306,9 +306,9 @@ def test_a_naive_time_given_to_a_constructor_is_rejected() -> None:
 
 
 @given(
-    st.datetimes(
-        min_value=datetime(1, 1, 2),
-        max_value=datetime(9999, 12, 30),
+    st.datetimes(  # the floor's range of times (backend.domain.timestamps), a day inside
+        min_value=datetime(1970, 1, 2),
+        max_value=datetime(2999, 12, 30),
         timezones=st.builds(
             timezone, st.timedeltas(min_value=timedelta(hours=-23), max_value=timedelta(hours=23))
         ),

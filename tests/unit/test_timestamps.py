@@ -184,3 +184,21 @@ def test_utc_time_field_normalizes_on_input_and_writes_canonical_json() -> None:
 def test_utc_time_field_refuses_naive_input(value: object) -> None:
     with pytest.raises(ValidationError, match="UTC offset"):
         _Stamped.model_validate({"at": value})
+
+
+@pytest.mark.parametrize(
+    "text", ["0001-01-01T00:00:00Z", "1969-12-31T23:59:59.999Z", "3000-01-01T00:00:00Z"]
+)
+def test_a_time_outside_the_floors_range_is_refused_and_named(text: str) -> None:
+    # a fact at year 1 once made every later command answer 500 (a millisecond before it
+    # overflowed): such a time is refused where it comes in
+    with pytest.raises(ValidationError, match="outside the times forgetrace takes"):
+        _Stamped.model_validate({"at": text})
+
+
+def test_the_floors_range_takes_its_first_and_last_millisecond() -> None:
+    assert _Stamped.model_validate({"at": "1970-01-01T00:00:00Z"}).at == EPOCH
+    last = _Stamped.model_validate({"at": "2999-12-31T23:59:59.999Z"}).at
+    assert last == datetime(3000, 1, 1, tzinfo=UTC) - timedelta(milliseconds=1)
+    # the year as written counts (the OpenAPI pattern states it): this one is 1969 in UTC
+    assert _Stamped.model_validate({"at": "1970-01-01T00:30:00+01:00"}).at.year == 1969

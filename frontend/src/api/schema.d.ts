@@ -477,6 +477,66 @@ export interface paths {
 export type webhooks = Record<string, never>;
 export interface components {
     schemas: {
+        /**
+         * ActivityObserved
+         * @description A handling primitive recognised by perception (eq. 5): grasp, release or none at t_act.
+         */
+        ActivityObserved: {
+            /**
+             * Activity
+             * @description The classifier's label for the stationary interval.
+             * @enum {string}
+             */
+            activity: "grasp" | "release" | "none";
+            /**
+             * Confidence
+             * @default null
+             */
+            confidence: number | null;
+            /**
+             * Crane
+             * @description Identifier of a crane or workpiece: letters, digits, '_', '.', ':', '-'.
+             */
+            crane: string;
+            /**
+             * Id
+             * @description Event id for idempotent appends; derived from the content when absent.
+             * @default null
+             */
+            id: string | null;
+            /**
+             * Recorded
+             * @description When the fact was committed to the log (latency is measured from it).
+             * @default null
+             */
+            recorded: string | null;
+            /**
+             * Time
+             * Format: date-time
+             * @description When it happened on the floor (t_act for primitives).
+             */
+            time: string;
+            /**
+             * @description discriminator enum property added by openapi-typescript
+             * @enum {string}
+             */
+            type: "ActivityObserved";
+            /**
+             * X
+             * @description Floorplan coordinate, mm.
+             */
+            x: number;
+            /**
+             * Y
+             * @description Floorplan coordinate, mm.
+             */
+            y: number;
+            /**
+             * Z
+             * @description Floorplan coordinate, mm.
+             */
+            z: number;
+        };
         /** CameraView */
         CameraView: {
             /** Fps */
@@ -602,6 +662,188 @@ export interface components {
              * @description The fact's position in the log: the new `based_on`.
              */
             position: number;
+        };
+        /**
+         * CraneFailed
+         * @description A manual ``Fail``: an operator puts a crane into Error.
+         */
+        CraneFailed: {
+            /**
+             * By
+             * @default null
+             */
+            by: string | null;
+            /**
+             * Crane
+             * @description Identifier of a crane or workpiece: letters, digits, '_', '.', ':', '-'.
+             */
+            crane: string;
+            /**
+             * Id
+             * @description Event id for idempotent appends; derived from the content when absent.
+             * @default null
+             */
+            id: string | null;
+            /**
+             * Reason
+             * @default null
+             */
+            reason: string | null;
+            /**
+             * Recorded
+             * @description When the fact was committed to the log (latency is measured from it).
+             * @default null
+             */
+            recorded: string | null;
+            /**
+             * Time
+             * Format: date-time
+             * @description When it happened on the floor (t_act for primitives).
+             */
+            time: string;
+            /**
+             * @description discriminator enum property added by openapi-typescript
+             * @enum {string}
+             */
+            type: "CraneFailed";
+        };
+        /**
+         * CranePosition
+         * @description Telemetry: a crane's representative point at one time step (DESIGN.md principle 3).
+         */
+        CranePosition: {
+            /**
+             * Cameras
+             * @description Cameras that saw the crane.
+             * @default null
+             */
+            cameras: string[] | null;
+            /**
+             * Crane
+             * @description Identifier of a crane or workpiece: letters, digits, '_', '.', ':', '-'.
+             */
+            crane: string;
+            /**
+             * Id
+             * @description Event id for idempotent appends; derived from the content when absent.
+             * @default null
+             */
+            id: string | null;
+            /**
+             * Quality
+             * @default null
+             */
+            quality: ("multi_view" | "single_view" | "predicted") | null;
+            /**
+             * Recorded
+             * @description When the fact was committed to the log (latency is measured from it).
+             * @default null
+             */
+            recorded: string | null;
+            /**
+             * Region
+             * @description Region label at (x, y), if computed.
+             * @default null
+             */
+            region: string | null;
+            /**
+             * Residual Mm
+             * @description Multi-view disagreement.
+             * @default null
+             */
+            residual_mm: number | null;
+            /**
+             * Time
+             * Format: date-time
+             * @description When it happened on the floor (t_act for primitives).
+             */
+            time: string;
+            /**
+             * @description discriminator enum property added by openapi-typescript
+             * @enum {string}
+             */
+            type: "CranePosition";
+            /**
+             * X
+             * @description Floorplan coordinate, mm.
+             */
+            x: number;
+            /**
+             * Y
+             * @description Floorplan coordinate, mm.
+             */
+            y: number;
+            /**
+             * Z
+             * @description Floorplan coordinate, mm.
+             */
+            z: number;
+        };
+        /**
+         * CraneRecovered
+         * @description An operator's recovery of a crane in Error, to Idle or to Holding a named workpiece.
+         */
+        CraneRecovered: {
+            /**
+             * By
+             * @default null
+             */
+            by: string | null;
+            /**
+             * Crane
+             * @description Identifier of a crane or workpiece: letters, digits, '_', '.', ':', '-'.
+             */
+            crane: string;
+            /**
+             * Id
+             * @description Event id for idempotent appends; derived from the content when absent.
+             * @default null
+             */
+            id: string | null;
+            /**
+             * Reason
+             * @default null
+             */
+            reason: string | null;
+            /**
+             * Recorded
+             * @description When the fact was committed to the log (latency is measured from it).
+             * @default null
+             */
+            recorded: string | null;
+            /**
+             * Time
+             * Format: date-time
+             * @description When it happened on the floor (t_act for primitives).
+             */
+            time: string;
+            /**
+             * To
+             * @enum {string}
+             */
+            to: "idle" | "holding";
+            /**
+             * @description discriminator enum property added by openapi-typescript
+             * @enum {string}
+             */
+            type: "CraneRecovered";
+            /**
+             * Workpiece
+             * @description Required for 'holding': the workpiece the crane holds.
+             * @default null
+             */
+            workpiece: string | null;
+            /**
+             * X
+             * @description Where an idle recovery puts it down.
+             * @default null
+             */
+            x: number | null;
+            /**
+             * Y
+             * @default null
+             */
+            y: number | null;
         };
         /** CraneSpec */
         CraneSpec: {
@@ -1347,6 +1589,51 @@ export interface components {
             type: string;
         };
         /**
+         * WorkpieceDispatched
+         * @description A workpiece leaving the system (derives ``Outgoing``).
+         */
+        WorkpieceDispatched: {
+            /**
+             * By
+             * @default null
+             */
+            by: string | null;
+            /**
+             * Id
+             * @description Event id for idempotent appends; derived from the content when absent.
+             * @default null
+             */
+            id: string | null;
+            /**
+             * Reason
+             * @description An operator's reason.
+             * @default null
+             */
+            reason: string | null;
+            /**
+             * Recorded
+             * @description When the fact was committed to the log (latency is measured from it).
+             * @default null
+             */
+            recorded: string | null;
+            /**
+             * Time
+             * Format: date-time
+             * @description When it happened on the floor (t_act for primitives).
+             */
+            time: string;
+            /**
+             * @description discriminator enum property added by openapi-typescript
+             * @enum {string}
+             */
+            type: "WorkpieceDispatched";
+            /**
+             * Workpiece
+             * @description Identifier of a crane or workpiece: letters, digits, '_', '.', ':', '-'.
+             */
+            workpiece: string;
+        };
+        /**
          * WorkpieceHistory
          * @description Everything the log says about one workpiece, as of ``position``.
          */
@@ -1368,6 +1655,67 @@ export interface components {
             residences: components["schemas"]["backend__api__history_schemas__ResidenceView"][];
             /** Workpiece */
             workpiece: string;
+        };
+        /**
+         * WorkpieceRegistered
+         * @description A workpiece entering the system at a known place (derives ``Incoming``).
+         */
+        WorkpieceRegistered: {
+            /**
+             * By
+             * @description User or feed that registered it.
+             * @default null
+             */
+            by: string | null;
+            /**
+             * Id
+             * @description Event id for idempotent appends; derived from the content when absent.
+             * @default null
+             */
+            id: string | null;
+            /**
+             * Reason
+             * @description An operator's reason.
+             * @default null
+             */
+            reason: string | null;
+            /**
+             * Recorded
+             * @description When the fact was committed to the log (latency is measured from it).
+             * @default null
+             */
+            recorded: string | null;
+            /**
+             * Time
+             * Format: date-time
+             * @description When it happened on the floor (t_act for primitives).
+             */
+            time: string;
+            /**
+             * @description discriminator enum property added by openapi-typescript
+             * @enum {string}
+             */
+            type: "WorkpieceRegistered";
+            /**
+             * Workpiece
+             * @description Identifier of a crane or workpiece: letters, digits, '_', '.', ':', '-'.
+             */
+            workpiece: string;
+            /**
+             * X
+             * @description Floorplan coordinate, mm.
+             */
+            x: number;
+            /**
+             * Y
+             * @description Floorplan coordinate, mm.
+             */
+            y: number;
+            /**
+             * Z
+             * @default null
+             */
+            z: number | null;
         };
         /** WorkpieceView */
         WorkpieceView: {
@@ -1627,6 +1975,15 @@ export interface operations {
                     "application/json": components["schemas"]["CommandRecorded"];
                 };
             };
+            /** @description The request body is not JSON. */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Not signed in. */
             401: {
                 headers: {
@@ -1645,7 +2002,16 @@ export interface operations {
                     "application/json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The state changed since `based_on`, or the FSM refuses the command on the current state. */
+            /** @description The site has no such crane. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The state changed since `based_on` (or `based_on` is beyond the log's head), or the FSM refuses the command on the current state. */
             409: {
                 headers: {
                     [name: string]: unknown;
@@ -1694,6 +2060,15 @@ export interface operations {
                     "application/json": components["schemas"]["CommandRecorded"];
                 };
             };
+            /** @description The request body is not JSON. */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Not signed in. */
             401: {
                 headers: {
@@ -1712,7 +2087,16 @@ export interface operations {
                     "application/json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The state changed since `based_on`, or the FSM refuses the command on the current state. */
+            /** @description The site has no such crane. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The state changed since `based_on` (or `based_on` is beyond the log's head), or the FSM refuses the command on the current state. */
             409: {
                 headers: {
                     [name: string]: unknown;
@@ -1761,6 +2145,15 @@ export interface operations {
                     "application/json": components["schemas"]["CommandRecorded"];
                 };
             };
+            /** @description The request body is not JSON. */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Not signed in. */
             401: {
                 headers: {
@@ -1779,7 +2172,16 @@ export interface operations {
                     "application/json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The state changed since `based_on`, or the FSM refuses the command on the current state. */
+            /** @description The site has no such crane. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The state changed since `based_on` (or `based_on` is beyond the log's head), or the FSM refuses the command on the current state. */
             409: {
                 headers: {
                     [name: string]: unknown;
@@ -1828,6 +2230,15 @@ export interface operations {
                     "application/json": components["schemas"]["CommandRecorded"];
                 };
             };
+            /** @description The request body is not JSON. */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
             /** @description Not signed in. */
             401: {
                 headers: {
@@ -1846,7 +2257,16 @@ export interface operations {
                     "application/json": components["schemas"]["Problem"];
                 };
             };
-            /** @description The state changed since `based_on`, or the FSM refuses the command on the current state. */
+            /** @description The site has no such crane. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The state changed since `based_on` (or `based_on` is beyond the log's head), or the FSM refuses the command on the current state. */
             409: {
                 headers: {
                     [name: string]: unknown;
@@ -1892,6 +2312,24 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["Suggestions"];
+                };
+            };
+            /** @description Not signed in (no session cookie or API token, or one that has ended). */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Signed in, but this role or token scope may not do this; or a cookie without its CSRF token. */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
                 };
             };
             /** @description The site has no such crane. */
@@ -1942,6 +2380,24 @@ export interface operations {
                     "application/json": components["schemas"]["CraneTrajectory"];
                 };
             };
+            /** @description Not signed in (no session cookie or API token, or one that has ended). */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Signed in, but this role or token scope may not do this; or a cookie without its CSRF token. */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
             /** @description The site or the log has no such id. */
             404: {
                 headers: {
@@ -1964,7 +2420,7 @@ export interface operations {
         parameters: {
             query?: {
                 /** @description Recorded fact or derived event types (repeat for several); a fact matches if it is of one or derives one. */
-                type?: string[] | null;
+                type?: ("ActivityObserved" | "WorkpieceRegistered" | "WorkpieceDispatched" | "CraneFailed" | "CraneRecovered" | "CranePosition" | "Grasp" | "Release" | "None" | "Fail" | "RecoverIdle" | "RecoverHolding" | "Incoming" | "Outgoing")[] | null;
                 /** @description Facts concerning this crane. */
                 crane?: string | null;
                 /** @description Facts concerning this workpiece. */
@@ -1992,6 +2448,33 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["EventPage"];
+                };
+            };
+            /** @description Not signed in (no session cookie or API token, or one that has ended). */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Signed in, but this role or token scope may not do this; or a cookie without its CSRF token. */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The site has no such crane. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
                 };
             };
             /** @description A bad parameter: each `detail` entry's `loc` names it. */
@@ -2412,7 +2895,7 @@ export interface operations {
             content: {
                 "application/json": {
                     /** @description Recorded facts in DESIGN.md's JSON forms, each with `type`; `id` optional. */
-                    facts: Record<string, never>[];
+                    facts: (components["schemas"]["ActivityObserved"] | components["schemas"]["WorkpieceRegistered"] | components["schemas"]["WorkpieceDispatched"] | components["schemas"]["CraneFailed"] | components["schemas"]["CraneRecovered"] | components["schemas"]["CranePosition"])[];
                 };
             };
         };
@@ -2424,6 +2907,15 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["FactsIngested"];
+                };
+            };
+            /** @description The request body is not JSON. */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
                 };
             };
             /** @description No token, an unknown one, or a revoked one. */
@@ -2491,7 +2983,67 @@ export interface operations {
             content: {
                 "application/json": {
                     /** @description CranePosition objects (`type` may be left out): crane, time, x, y, z. */
-                    positions: Record<string, never>[];
+                    positions: {
+                        /**
+                         * Cameras
+                         * @description Cameras that saw the crane.
+                         */
+                        cameras?: string[] | null;
+                        /**
+                         * Crane
+                         * @description Identifier of a crane or workpiece: letters, digits, '_', '.', ':', '-'.
+                         */
+                        crane: string;
+                        /**
+                         * Id
+                         * @description Event id for idempotent appends; derived from the content when absent.
+                         */
+                        id?: string | null;
+                        /** Quality */
+                        quality?: ("multi_view" | "single_view" | "predicted") | null;
+                        /**
+                         * Recorded
+                         * @description When the fact was committed to the log (latency is measured from it).
+                         */
+                        recorded?: string | null;
+                        /**
+                         * Region
+                         * @description Region label at (x, y), if computed.
+                         */
+                        region?: string | null;
+                        /**
+                         * Residual Mm
+                         * @description Multi-view disagreement.
+                         */
+                        residual_mm?: number | null;
+                        /**
+                         * Time
+                         * Format: date-time
+                         * @description When it happened on the floor (t_act for primitives).
+                         */
+                        time: string;
+                        /**
+                         * Type
+                         * @default CranePosition
+                         * @constant
+                         */
+                        type?: "CranePosition";
+                        /**
+                         * X
+                         * @description Floorplan coordinate, mm.
+                         */
+                        x: number;
+                        /**
+                         * Y
+                         * @description Floorplan coordinate, mm.
+                         */
+                        y: number;
+                        /**
+                         * Z
+                         * @description Floorplan coordinate, mm.
+                         */
+                        z: number;
+                    }[];
                 };
             };
         };
@@ -2503,6 +3055,15 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["TelemetryIngested"];
+                };
+            };
+            /** @description The request body is not JSON. */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
                 };
             };
             /** @description No token, an unknown one, or a revoked one. */
@@ -2558,7 +3119,7 @@ export interface operations {
             };
             header?: {
                 /** @description The last `id:` seen; sent by the browser on a reconnect. */
-                "Last-Event-ID"?: string | null;
+                "Last-Event-ID"?: string;
             };
             path?: never;
             cookie?: never;
@@ -2572,6 +3133,33 @@ export interface operations {
                 };
                 content: {
                     "text/event-stream": unknown;
+                };
+            };
+            /** @description Not signed in (no session cookie or API token, or one that has ended). */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Signed in, but this role or token scope may not do this; or a cookie without its CSRF token. */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A cursor beyond the log's head: `detail` names it. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
                 };
             };
             /** @description A bad cursor: `detail` names `after` or `Last-Event-ID`. */
@@ -2641,6 +3229,15 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["SignedIn"];
+                };
+            };
+            /** @description The request body is not JSON. */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
                 };
             };
             /** @description Wrong username or password. */
@@ -2726,6 +3323,24 @@ export interface operations {
                     "application/json": components["schemas"]["SiteView"];
                 };
             };
+            /** @description Not signed in (no session cookie or API token, or one that has ended). */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Signed in, but this role or token scope may not do this; or a cookie without its CSRF token. */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
         };
     };
     state_api_state_get: {
@@ -2747,6 +3362,24 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["StateView"];
+                };
+            };
+            /** @description Not signed in (no session cookie or API token, or one that has ended). */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Signed in, but this role or token scope may not do this; or a cookie without its CSRF token. */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
                 };
             };
             /** @description Validation Error */
@@ -2782,6 +3415,24 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["WorkpieceHistory"];
+                };
+            };
+            /** @description Not signed in (no session cookie or API token, or one that has ended). */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Signed in, but this role or token scope may not do this; or a cookie without its CSRF token. */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
                 };
             };
             /** @description The site or the log has no such id. */

@@ -1,0 +1,66 @@
+"""Types of the API's query, header and command values that say exactly what they take.
+
+Each is what its schema in the OpenAPI description promises, no more: Pydantic's lax parsing
+would otherwise take ``?at=0.5`` as half a second after 1970 or ``"z": false`` as 0 mm, and a
+client's mistake would pass as data (``tests/integration/test_api_schema.py``).
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import AfterValidator, BeforeValidator, Field
+
+from backend.domain.events import DerivedType, FactType
+from backend.domain.timestamps import YEAR_PATTERN, within_floor_range
+
+
+def _iso_8601_only(value: Any) -> Any:
+    """A number, or a string that is one, is not an ISO 8601 instant (Pydantic reads it as
+    Unix time)."""
+    text = value if isinstance(value, str) else None
+    if isinstance(value, int | float) or (text is not None and _is_number(text)):
+        raise ValueError(
+            f"{value!r} is a number: give an ISO 8601 instant with offset, "
+            "e.g. 2024-10-01T06:00:00Z"
+        )
+    return value
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+Instant = Annotated[
+    datetime,
+    BeforeValidator(_iso_8601_only),
+    AfterValidator(within_floor_range),
+    Field(json_schema_extra={"pattern": YEAR_PATTERN}),
+]
+"""An ISO 8601 date and time with offset, never a number, within the floor's range of times."""
+
+StrictMillimetres = Annotated[
+    float, Field(strict=True, allow_inf_nan=False, description="Floorplan coordinate, mm.")
+]
+"""A JSON number of millimetres: ``true`` or ``"3"`` are refused, not read as 1 or 3."""
+
+EventType = Literal[FactType, DerivedType]
+"""A recorded fact's or a derived event's type."""
+
+LogPosition = Annotated[str, Field(pattern=r"^[0-9]{1,18}$")]
+"""A log position as a header carries it (``Last-Event-ID``)."""
+
+
+def _no_boolean(value: Any) -> Any:
+    if isinstance(value, bool):
+        raise ValueError(f"{str(value).lower()} is not a number")
+    return value
+
+
+JsonInteger = Annotated[int, BeforeValidator(_no_boolean)]
+"""A JSON integer (``3`` or ``3.0``, as JSON Schema counts them); ``true`` is refused, not 1."""
