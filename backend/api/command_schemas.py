@@ -12,7 +12,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
-from backend.api.query_types import JsonInteger
+from backend.api.query_types import LAST_POSITION, JsonInteger
 from backend.api.query_types import StrictMillimetres as Millimetres
 from backend.domain.events import EntityId
 
@@ -25,6 +25,7 @@ BasedOn = Annotated[
     JsonInteger,
     Field(
         ge=0,
+        le=LAST_POSITION,
         description=(
             "The log position of the state the command was decided on (`position` of "
             "`GET /api/state`). If a fact appended since changed what the command relies on, "

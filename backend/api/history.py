@@ -36,7 +36,7 @@ from backend.api.history_schemas import (
     TrajectoryPoint,
     WorkpieceHistory,
 )
-from backend.api.query_types import EventType, Instant
+from backend.api.query_types import LAST_POSITION, EventType, Instant
 from backend.api.roles import Permission, require
 from backend.api.schemas import EventPage, LoggedFact, Problem, WorkpieceView
 from backend.domain.events import (
@@ -96,7 +96,7 @@ def history_router(store: EventStore, projector: LiveProjector, site: Site) -> A
         since: Annotated[Instant | None, Query(description="Floor time from (inclusive).")] = None,
         until: Annotated[Instant | None, Query(description="Floor time to (inclusive).")] = None,
         after: Annotated[
-            int | None, Query(ge=0, description="Start after this log position.")
+            int | None, Query(ge=0, le=LAST_POSITION, description="Start after this log position.")
         ] = None,
         cursor: Annotated[str | None, Query(description="The `next` of the previous page.")] = None,
         limit: Annotated[int, Query(ge=1, le=1000)] = 100,

@@ -48,6 +48,7 @@ from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Query, s
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import StreamingResponse
 
+from backend.api.query_types import LAST_POSITION
 from backend.api.roles import Permission, require
 from backend.api.schemas import Problem
 from backend.domain.events import CranePosition
@@ -370,7 +371,11 @@ def live_router(store: EventStore, stream: LiveStream) -> APIRouter:
     async def live(
         after: Annotated[
             int | None,
-            Query(ge=0, description="Start after this log position (GET /api/state's)."),
+            Query(
+                ge=0,
+                le=LAST_POSITION,
+                description="Start after this log position (GET /api/state's).",
+            ),
         ] = None,
         last_event_id: Annotated[
             str,

@@ -52,8 +52,8 @@ StrictMillimetres = Annotated[
 EventType = Literal[FactType, DerivedType]
 """A recorded fact's or a derived event's type."""
 
-LogPosition = Annotated[str, Field(pattern=r"^[0-9]{1,18}$")]
-"""A log position as a header carries it (``Last-Event-ID``)."""
+LAST_POSITION = 2**63 - 1
+"""The largest log position a store can hold (a signed 64-bit integer in SQL)."""
 
 
 def _no_boolean(value: Any) -> Any:

@@ -126,3 +126,13 @@ def test_every_secured_operation_documents_401_and_403_and_every_body_400(
 
 def test_the_event_type_filter_lists_every_fact_and_derived_type() -> None:
     assert set(get_args(EventType)) == {*FACT_TYPES, *DERIVED_TYPES}
+
+
+def test_a_log_position_beyond_64_bits_is_refused_not_a_server_error(
+    api: tuple[TestClient, dict[str, str], dict[str, str]],
+) -> None:
+    client, _, _ = api
+    for url in (f"/api/events?after={2**63}", f"/api/live?after={2**63}"):
+        answer = client.get(url)
+        assert answer.status_code == 422, answer.text
+        assert answer.json()["detail"][0]["loc"] == ["query", "after"]

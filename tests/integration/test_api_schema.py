@@ -12,6 +12,7 @@ an ingest token for the worker routes. Each call signs in afresh, so a generated
 from __future__ import annotations
 
 import contextlib
+import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -31,8 +32,9 @@ from backend.store.tokens import open_token_registry
 from backend.store.users import open_user_registry
 from tests.support.accounts import FAST_ARGON2, PASSWORD, sign_in
 
-EXAMPLES = 25
-"""Per operation and phase: enough to find what the first run found, in about a minute."""
+EXAMPLES = int(os.environ.get("FORGETRACE_SCHEMA_EXAMPLES", "25"))
+"""Per operation and phase: 25 (about a minute) in the suite; set the variable higher for a
+deeper search by hand."""
 
 
 class Credentials:
