@@ -8,13 +8,21 @@ role it plays, and fails on any console error or uncaught page error. Screenshot
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+import re
+from collections.abc import Iterator
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import pytest
-from playwright.sync_api import Browser, BrowserContext, Page, Playwright, sync_playwright
+from playwright.sync_api import (
+    Browser,
+    BrowserContext,
+    ConsoleMessage,
+    Page,
+    Playwright,
+    sync_playwright,
+)
 from playwright.sync_api import expect as expect_that
 
 from backend.api.app import WEB_APP
@@ -107,40 +115,44 @@ def browser(playwright: Playwright) -> Iterator[Browser]:
 
 
 class Console:
-    """Every console error and uncaught exception of a page: a test fails if there is one."""
+    """Every console error and uncaught exception of a page: a test fails if there is one,
+    unless the test said it expects it (``SignIn.tolerate``: a server stopped on purpose)."""
 
     def __init__(self) -> None:
         self.errors: list[str] = []
+        self.tolerated: list[re.Pattern[str]] = []
 
     def watch(self, page: Page) -> None:
-        page.on(
-            "console",
-            lambda message: (
-                self.errors.append(f"console {message.type}: {message.text} {message.location}")
-                if message.type == "error"
-                else None
-            ),
-        )
+        page.on("console", self._console)
         page.on("pageerror", lambda error: self.errors.append(f"page error: {error}"))
 
+    def _console(self, message: ConsoleMessage) -> None:
+        if message.type != "error":
+            return
+        text = f"console {message.type}: {message.text} {message.location}"
+        if not any(pattern.search(text) for pattern in self.tolerated):
+            self.errors.append(text)
 
-SignIn = Callable[[str], Page]
 
-
-@pytest.fixture
-def sign_in(browser: Browser, shop: Shop) -> Iterator[SignIn]:
+class SignIn:
     """``sign_in(role)``: a fresh browser context signed in through the login page."""
-    contexts: list[BrowserContext] = []
-    console = Console()
 
-    def open_as(role: str) -> Page:
-        context = browser.new_context(
-            base_url=shop.url, viewport={"width": 1920, "height": 1080}, accept_downloads=True
+    def __init__(self, browser: Browser, shop: Shop, console: Console) -> None:
+        self.browser, self.shop, self.console = browser, shop, console
+        self.contexts: list[BrowserContext] = []
+
+    def tolerate(self, pattern: str) -> None:
+        """Console errors matching ``pattern`` (a regex) are expected from now on."""
+        self.console.tolerated.append(re.compile(pattern))
+
+    def __call__(self, role: str) -> Page:
+        context = self.browser.new_context(
+            base_url=self.shop.url, viewport={"width": 1920, "height": 1080}, accept_downloads=True
         )
         context.set_default_timeout(10_000)
-        contexts.append(context)
+        self.contexts.append(context)
         page = context.new_page()
-        console.watch(page)
+        self.console.watch(page)
         page.goto("/")
         page.get_by_label("Username").fill(role)
         page.get_by_label("Password").fill(PASSWORD)
@@ -148,8 +160,13 @@ def sign_in(browser: Browser, shop: Shop) -> Iterator[SignIn]:
         expect_that(page.get_by_test_id("who")).to_contain_text(f"({role})")
         return page
 
-    yield open_as
-    for context in contexts:
+
+@pytest.fixture
+def sign_in(browser: Browser, shop: Shop) -> Iterator[SignIn]:
+    console = Console()
+    signer = SignIn(browser, shop, console)
+    yield signer
+    for context in signer.contexts:
         context.close()
     assert not console.errors, "\n".join(console.errors)
 

@@ -201,3 +201,36 @@ def test_the_other_pages_draw(sign_in: SignIn, shop: Shop) -> None:
     page.get_by_test_id("sign-out").click()
     expect(page.get_by_test_id("login")).to_be_visible()
     screenshot(page, "login")
+
+
+def test_a_lost_connection_is_shown_and_the_stream_resumes_without_a_gap(
+    sign_in: SignIn, shop: Shop
+) -> None:
+    page = sign_in("viewer")
+    banner = page.get_by_test_id("connection")
+    expect(banner).to_have_attribute("data-connection", "live")
+    expect(workpiece(page, "WP2")).to_have_attribute("data-state", "Carried")
+
+    # the browser's reconnection attempts fail while the server is down (Chromium may log
+    # each refused one): expected here
+    sign_in.tolerate(r"/api/live|ERR_CONNECTION_REFUSED")
+    shop.backend.stop()
+    expect(banner).to_have_attribute("data-connection", "reconnecting")
+    expect(banner).to_be_visible()
+    expect(banner).to_contain_text("Connection to the shop lost")
+    screenshot(page, "map-connection-lost")
+
+    # crane-1 puts WP2 down while the wall screen is cut off
+    shop.store.append(
+        [
+            ActivityObserved(
+                time=at(700), crane="crane-1", activity="release", x=45_000.0, y=11_000.0, z=0.0
+            )
+        ]
+    )
+    shop.backend.start()
+
+    expect(banner).to_have_attribute("data-connection", "live")
+    expect(banner).to_be_hidden()
+    expect(workpiece(page, "WP2")).to_have_attribute("data-state", "Placed")
+    expect(crane(page, "crane-1")).to_have_attribute("data-state", "Idle")
