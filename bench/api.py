@@ -44,6 +44,7 @@ import httpx2
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from backend.domain.timestamps import format_time  # noqa: E402
 from backend.store.migrate import upgrade  # noqa: E402
 from backend.store.tokens import open_token_registry  # noqa: E402
 from backend.store.users import open_user_registry  # noqa: E402
@@ -119,7 +120,7 @@ def served(folder: Path) -> Iterator[tuple[str, str, str]]:
 def registration(k: int) -> dict[str, object]:
     return {
         "type": "WorkpieceRegistered",
-        "time": (T0 + timedelta(seconds=k)).isoformat().replace("+00:00", "Z"),
+        "time": format_time(T0 + timedelta(seconds=k)),
         "workpiece": f"WP{k}",
         "x": 2_000.0 + 500.0 * (k % 40),
         "y": 3_000.0 + 400.0 * (k // 40 % 10),
@@ -146,8 +147,7 @@ class Ingest:
     async def run(self) -> None:
         tick = 0
         while not self.stopped.is_set():
-            now = T0 + timedelta(seconds=self.k + tick)
-            stamp = now.isoformat().replace("+00:00", "Z")
+            stamp = format_time(T0 + timedelta(seconds=self.k + tick))
             positions = [
                 {"crane": crane, "time": stamp, "x": 10_000.0 + tick, "y": 8_000.0, "z": 1_800.0}
                 for crane in ("crane-1", "crane-2")

@@ -30,7 +30,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime
 from typing import Literal, Protocol
 
@@ -749,10 +749,7 @@ class CraneLocalizer:
         settings = self.settings
         tongs = self._tong_lengths.get(crane)
         views = [
-            View(o.camera_id, o.pixel)
-            if tongs is None or o.hinge is None
-            else View(o.camera_id, o.pixel, o.hinge, tongs)
-            for o in group
+            View(o.camera_id, o.pixel, o.hinge if tongs else None, tongs or 0.0) for o in group
         ]
         roles = {self._roles[o.camera_id] for o in group}
         last_fix = self._fixes.get(crane)  # continuity is measured from trusted positions
@@ -861,7 +858,7 @@ class CraneLocalizer:
             try:
                 base = np.array(self.model.floor_at_height(view, z))
                 shifts = [
-                    self.model.floor_at_height(View(view.camera_id, (u + du, v + dv)), z)
+                    self.model.floor_at_height(replace(view, pixel=(u + du, v + dv)), z)
                     for du, dv in ((settings.pixel_noise_px, 0.0), (0.0, settings.pixel_noise_px))
                 ]
                 heights = [

@@ -21,7 +21,6 @@ from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exception_handlers import http_exception_handler
-from fastapi.openapi.utils import get_openapi
 from fastapi.routing import iter_route_contexts
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
@@ -40,24 +39,20 @@ def document_shared_answers(app: FastAPI, components: Mapping[str, Any] | None =
     """Make ``app.openapi()`` list the shared answers (module docstring) on every operation,
     with ``components``: schemas that bodies parsed by hand refer to (``backend.api.ingest``)."""
 
+    build = app.openapi  # FastAPI's own: caches its result in app.openapi_schema
+
     def openapi() -> dict[str, Any]:
-        if app.openapi_schema is None:
-            schema = get_openapi(
-                title=app.title,
-                version=app.version,
-                openapi_version=app.openapi_version,
-                description=app.description,
-                routes=app.routes,
-            )
-            known = schema.setdefault("components", {}).setdefault("schemas", {})
-            for name, component in (components or {}).items():
-                if known.setdefault(name, component) != component:
-                    raise ValueError(f"two different OpenAPI schemas are named {name!r}")
-            for operations in schema.get("paths", {}).values():
-                for operation in operations.values():
-                    _add_shared_answers(operation)
-            app.openapi_schema = schema
-        return app.openapi_schema
+        if app.openapi_schema is not None:
+            return app.openapi_schema
+        schema = build()  # now also app.openapi_schema: the additions below are cached with it
+        known = schema.setdefault("components", {}).setdefault("schemas", {})
+        for name, component in (components or {}).items():
+            if known.setdefault(name, component) != component:
+                raise ValueError(f"two different OpenAPI schemas are named {name!r}")
+        for operations in schema.get("paths", {}).values():
+            for operation in operations.values():
+                _add_shared_answers(operation)
+        return schema
 
     app.openapi = openapi  # type: ignore[method-assign]
 

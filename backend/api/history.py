@@ -40,8 +40,6 @@ from backend.api.query_types import LAST_POSITION, EventType, Instant
 from backend.api.roles import Permission, require
 from backend.api.schemas import EventPage, LoggedFact, Problem, WorkpieceView
 from backend.domain.events import (
-    DERIVED_TYPES,
-    FACT_TYPES,
     CranePosition,
     DerivedEvent,
     EntityId,
@@ -102,11 +100,7 @@ def history_router(store: EventStore, projector: LiveProjector, site: Site) -> A
         limit: Annotated[int, Query(ge=1, le=1000)] = 100,
     ) -> EventPage:
         """The recorded facts in log order, each with the events it derives, filtered."""
-        types = frozenset(type_ or ())
-        unknown = sorted(types - set(FACT_TYPES) - set(DERIVED_TYPES))
-        if unknown:
-            known = ", ".join((*FACT_TYPES, *DERIVED_TYPES))
-            raise _invalid("type", f"unknown type(s) {', '.join(unknown)}; expected {known}")
+        types = frozenset(type_ or ())  # EventType: an unknown one is refused with 422
         if crane is not None and crane not in site.crane_ids:
             raise HTTPException(
                 status_code=status.HTTP_404_NOT_FOUND,

@@ -45,7 +45,6 @@ from dataclasses import dataclass
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Query, status
-from fastapi.exceptions import RequestValidationError
 from fastapi.responses import StreamingResponse
 
 from backend.api.query_types import LAST_POSITION
@@ -392,10 +391,7 @@ def live_router(store: EventStore, stream: LiveStream) -> APIRouter:
         where = "after"
         if last_event_id.strip():
             where = "Last-Event-ID"
-            text = last_event_id.strip()
-            if not text.isdigit():
-                raise _invalid("header", where, f"{text[:40]!r} is not a position of the log")
-            start = int(text)
+            start = int(last_event_id)  # the header's pattern: digits between spaces
         if start > head:  # a position nobody has been sent yet: it conflicts with the log
             raise HTTPException(
                 status_code=status.HTTP_409_CONFLICT,
@@ -426,7 +422,3 @@ def _ms(position: CranePosition) -> int:
 def _dumps(data: dict[str, Any]) -> str:
     # One line: a newline inside would end the SSE ``data:`` field.
     return json.dumps(data, separators=(",", ":"))
-
-
-def _invalid(where: str, name: str, message: str) -> RequestValidationError:
-    return RequestValidationError([{"loc": [where, name], "msg": message, "type": "value_error"}])

@@ -12,41 +12,18 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BeforeValidator, Field
 
-from backend.domain.events import DerivedType, FactType
-from backend.domain.timestamps import YEAR_PATTERN, within_floor_range
-
-
-def _iso_8601_only(value: Any) -> Any:
-    """A number, or a string that is one, is not an ISO 8601 instant (Pydantic reads it as
-    Unix time)."""
-    text = value if isinstance(value, str) else None
-    if isinstance(value, int | float) or (text is not None and _is_number(text)):
-        raise ValueError(
-            f"{value!r} is a number: give an ISO 8601 instant with offset, "
-            "e.g. 2024-10-01T06:00:00Z"
-        )
-    return value
-
-
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
-
+from backend.domain.events import DerivedType, FactType, Millimetres
+from backend.domain.timestamps import YEAR_PATTERN, text_or_datetime, within_floor_range
 
 Instant = Annotated[
     datetime,
-    BeforeValidator(_iso_8601_only),
+    BeforeValidator(text_or_datetime),
     AfterValidator(within_floor_range),
     Field(json_schema_extra={"pattern": YEAR_PATTERN}),
 ]
 """An ISO 8601 date and time with offset, never a number, within the floor's range of times."""
 
-StrictMillimetres = Annotated[
-    float, Field(strict=True, allow_inf_nan=False, description="Floorplan coordinate, mm.")
-]
+StrictMillimetres = Annotated[Millimetres, Field(strict=True)]
 """A JSON number of millimetres: ``true`` or ``"3"`` are refused, not read as 1 or 3."""
 
 EventType = Literal[FactType, DerivedType]

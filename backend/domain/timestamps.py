@@ -51,12 +51,24 @@ def from_ms(ms: int) -> datetime:
     return EPOCH + timedelta(milliseconds=ms)
 
 
-def _text_or_datetime(value: object) -> object:
-    # pydantic would read a bare number as Unix time, guessing seconds or milliseconds from its
-    # size; an interchange file with a number for a time is wrong, not ambiguous.
-    if isinstance(value, (int, float)):
-        raise ValueError("time must be an ISO 8601 string, e.g. '2024-10-01T06:12:03.000Z'")
+def text_or_datetime(value: object) -> object:
+    """``value`` unless it is a number or a string that is one (a query's ``?at=0.5``):
+    pydantic would read it as Unix time, guessing seconds or milliseconds from its size; a
+    number for a time is wrong, not ambiguous."""
+    if isinstance(value, (int, float)) or (isinstance(value, str) and _is_number(value)):
+        raise ValueError(
+            f"time must be an ISO 8601 string with offset, e.g. '2024-10-01T06:12:03.000Z'; "
+            f"{value!r} is a number: give an ISO 8601 instant, not Unix time"
+        )
     return value
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 FIRST_YEAR, LAST_YEAR = 1970, 2999
@@ -81,7 +93,7 @@ def within_floor_range(value: datetime) -> datetime:
 
 UtcTime = Annotated[
     datetime,
-    BeforeValidator(_text_or_datetime),
+    BeforeValidator(text_or_datetime),
     AfterValidator(within_floor_range),  # on the year as written: before normalize
     AfterValidator(normalize),
     Field(json_schema_extra={"pattern": YEAR_PATTERN}),
