@@ -9,9 +9,10 @@ half second and a fact every two seconds:
 
 1. ``--clients`` readers share the viewer's session and each, for ``--seconds``, calls
    ``GET /api/state`` and ``GET /api/events?limit=100`` in turn, ``--pause`` seconds apart
-   (default 0: back to back, which measures the server saturated; ``--pause 1`` is a screen
-   polling every second): per endpoint, p50 and p99 of the wall time of a whole request as
-   the client sees it;
+   (default 1: a screen polling every second, each reader starting at a random moment within
+   the first pause; ``--pause 0`` sends back to back, which measures the server saturated: the
+   p99 is then the queue of all readers' requests): per endpoint, p50 and p99 of the wall time
+   of a whole request as the client sees it;
 2. ``--streams`` clients hold ``GET /api/live`` open while 20 facts are ingested half a second
    apart: the delivery delay is from just before the ingest request is sent to the moment a
    client has read the ``state`` event of that fact's log position, per client and fact.
@@ -27,6 +28,7 @@ import argparse
 import asyncio
 import contextlib
 import os
+import random
 import secrets
 import socket
 import statistics
@@ -171,7 +173,10 @@ async def readers(
     async with httpx2.AsyncClient(base_url=base, cookies=cookies, limits=limits) as http:
         end = time.monotonic() + seconds
 
-        async def reader() -> None:
+        async def reader(phase: float) -> None:
+            # Screens are not switched on in the same millisecond: each starts at its own
+            # moment within the first pause, or the server sees them all at once, every time.
+            await asyncio.sleep(phase)
             while time.monotonic() < end:
                 for name, path in (
                     ("GET /api/state", "/api/state"),
@@ -185,7 +190,8 @@ async def readers(
                     if pause:
                         await asyncio.sleep(pause)
 
-        await asyncio.gather(*(reader() for _ in range(clients)))
+        phases = random.Random(clients).uniform
+        await asyncio.gather(*(reader(phases(0.0, pause)) for _ in range(clients)))
     return figures
 
 
@@ -270,8 +276,8 @@ def main() -> None:
     parser.add_argument(
         "--pause",
         type=float,
-        default=0.0,
-        help="seconds each reader waits between requests (default 0: back to back, saturation)",
+        default=1.0,
+        help="seconds each reader waits between requests (default 1; 0: back to back, saturation)",
     )
     args = parser.parse_args()
     runs: list[RunFigures] = []

@@ -90,13 +90,20 @@ Shifts = Annotated[
         max_length=400,
         description=(
             "Shift starts on the local clock, e.g. `06:00,14:00,22:00` or "
-            f"`early=06:00,late=14:00,night=22:00`; default `{DEFAULT_SHIFTS}`."
+            "`early=06:00,late=14:00,night=22:00`; default: the site's `shifts` (unset: "
+            f"`{DEFAULT_SHIFTS}`)."
         ),
     ),
 ]
 Zone = Annotated[
-    str,
-    Query(max_length=64, description="IANA time zone days and shifts are cut in, e.g. Asia/Seoul."),
+    str | None,
+    Query(
+        max_length=64,
+        description=(
+            "IANA time zone days and shifts are cut in, e.g. Asia/Seoul; default: the site's "
+            "`time_zone`."
+        ),
+    ),
 ]
 
 
@@ -137,9 +144,10 @@ def window_of(since: datetime | None, until: datetime | None, now: datetime) -> 
     return Window(start, end)
 
 
-def zone_of(name: str) -> ZoneInfo:
+def zone_of(name: str | None, site: Site) -> ZoneInfo:
+    """The zone ``tz`` names, or the site's own when it names none."""
     try:
-        return parse_zone(name)
+        return parse_zone(site.time_zone if name is None else name)
     except PeriodError as exc:
         raise invalid("tz", str(exc)) from exc
 
@@ -158,15 +166,15 @@ class Analyst:
         until: Until = None,
         by: By = "range",
         shifts: Shifts = None,
-        tz: Zone = "UTC",
+        tz: Zone = None,
     ) -> UtilizationQuery:
         """A dependency: the query parameters of a utilization report, checked."""
         window = window_of(since, until, normalize(self.clock()))
-        zone = zone_of(tz)
+        zone = zone_of(tz, self.site)
         pattern = None
         if by == "shift" or shifts is not None:
             try:
-                pattern = parse_shifts(shifts if shifts is not None else DEFAULT_SHIFTS, zone)
+                pattern = parse_shifts(shifts if shifts is not None else self.site.shifts, zone)
             except PeriodError as exc:
                 raise invalid("shifts", str(exc)) from exc
         return UtilizationQuery(window, by, zone, pattern)

@@ -110,9 +110,9 @@ def _residences_route(analyst: Analyst, fmt: str) -> Callable[..., Response]:
     write = RESIDENCE_WRITERS[fmt]
 
     def export(
-        window: Annotated[Window, Depends(analyst.window_query)], tz: Zone = "UTC"
+        window: Annotated[Window, Depends(analyst.window_query)], tz: Zone = None
     ) -> Response:
-        report = analyst.residence_report(window, zone_of(tz))
+        report = analyst.residence_report(window, zone_of(tz, analyst.site))
         return attachment(write(report), "residences", fmt, window.since, window.until)
 
     export.__doc__ = (

@@ -158,3 +158,5 @@ class SiteView(BaseModel):
     rail_order: dict[str, list[str]] = Field(
         description="Per rail set, its cranes from low x to high x."
     )
+    time_zone: str = Field(description="The IANA zone reports cut days and shifts in.")
+    shifts: str = Field(description="The shift starts reports cut by default.")

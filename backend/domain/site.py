@@ -28,6 +28,13 @@ from pydantic import (
 )
 from pydantic_core import ErrorDetails
 
+from backend.domain.periods import (
+    DEFAULT_SHIFTS,
+    PeriodError,
+    ShiftPattern,
+    parse_shifts,
+    parse_zone,
+)
 from backend.domain.yaml_document import (
     DocumentError,
     Loc,
@@ -203,6 +210,22 @@ class Site(_SiteModel):
             "paper's eq. 2-3). Unset: projective when every camera has P, else homography."
         ),
     )
+    time_zone: str = Field(
+        default="UTC",
+        max_length=64,
+        description=(
+            "IANA time zone of the shop's wall clock (e.g. Asia/Seoul): reports cut days and "
+            "shifts on it unless a request names another."
+        ),
+    )
+    shifts: str = Field(
+        default=DEFAULT_SHIFTS,
+        max_length=400,
+        description=(
+            "Shift starts on the shop's clock, e.g. `06:00,14:00,22:00` or "
+            "`early=06:00,late=14:00,night=22:00`: the shifts reports cut by default."
+        ),
+    )
     rail_order: dict[Identifier, tuple[Identifier, ...]] = Field(
         default_factory=dict,
         description=(
@@ -211,8 +234,18 @@ class Site(_SiteModel):
         ),
     )
 
+    @field_validator("time_zone")
+    @classmethod
+    def _known_zone(cls, name: str) -> str:
+        parse_zone(name)  # PeriodError is a ValueError: pydantic reports it at the field
+        return name
+
     @model_validator(mode="after")
     def _consistent(self) -> Site:
+        try:
+            parse_shifts(self.shifts, parse_zone(self.time_zone))
+        except PeriodError as exc:
+            raise _InconsistencyError(("shifts",), str(exc)) from exc
         _unique("regions", "name", [r.name for r in self.regions])
         _unique("cameras", "id", [c.id for c in self.cameras])
         _unique("cranes", "id", [c.id for c in self.cranes])
@@ -304,6 +337,11 @@ class Site(_SiteModel):
         for crane in self.cranes:
             rails[crane.rail] = (*rails.get(crane.rail, ()), crane.id)
         return {rail: tuple(self.rail_order.get(rail, members)) for rail, members in rails.items()}
+
+    @property
+    def shift_pattern(self) -> ShiftPattern:
+        """``shifts`` on ``time_zone``'s clock (both checked when the site was loaded)."""
+        return parse_shifts(self.shifts, parse_zone(self.time_zone))
 
     def public_view(self) -> dict[str, Any]:
         """The site as JSON with camera sources redacted (for everyone but admins)."""

@@ -128,3 +128,7 @@ thresholds:
 # Floor localization: left unset, triangulation with each camera's P when every camera has one
 # (on the twin its median error is a third of the paper's eq. 2-3, bench/localization.py), else
 # the paper's model. `localization: projective` or `localization: homography` fixes the choice.
+# Reports cut days and shifts on the shop's wall clock: an IANA zone and the shift starts
+# (`early=06:00,late=14:00,night=22:00` names them). A request's `tz` and `shifts` override.
+time_zone: UTC
+shifts: "06:00,14:00,22:00"

@@ -152,6 +152,36 @@ def test_utilization_over_the_range_and_by_shift(client: tuple[TestClient, str])
     assert by_shift["shifts"] == [{"name": "a", "start": "06:00"}, {"name": "b", "start": "06:30"}]
 
 
+def test_by_default_shifts_and_days_are_the_sites_own(store: EventStore, database_url: str) -> None:
+    store.append(seeds())
+    site = default_site().model_copy(
+        update={"time_zone": "Asia/Seoul", "shifts": "day=15:00,night=15:30"}
+    )
+    with open_user_registry(database_url, hasher=FAST_ARGON2) as users:
+        users.add("vera", "viewer", PASSWORD)
+        app = create_app(store, site, users=users, clock=ShopClock(NOW))
+        with TestClient(app) as http:
+            sign_in(http, "vera")
+            # 06:00-07:00 UTC is 15:00-16:00 in Seoul: the site's two shifts, no query needed
+            by_shift = http.get("/api/analytics/utilization", params={**WINDOW, "by": "shift"})
+            by_day = http.get("/api/analytics/utilization", params={**WINDOW, "by": "day"})
+            asked_utc = http.get(
+                "/api/analytics/utilization", params={**WINDOW, "by": "shift", "tz": "UTC"}
+            )
+
+    assert by_shift.status_code == 200, by_shift.text
+    assert by_shift.json()["tz"] == "Asia/Seoul"
+    assert [p["label"] for p in by_shift.json()["periods"]] == [
+        "2024-10-01 day",
+        "2024-10-01 night",
+    ]
+    assert [p["cranes"][0]["operations"] for p in by_shift.json()["periods"]] == [2, 0]
+    assert [p["label"] for p in by_day.json()["periods"]] == ["2024-10-01"]
+    # a request's own zone still wins: 06:00 UTC is before both shifts start on the UTC clock
+    assert asked_utc.json()["tz"] == "UTC"
+    assert [p["label"] for p in asked_utc.json()["periods"]] == ["2024-09-30 night"]
+
+
 def test_until_is_never_later_than_now(client: tuple[TestClient, str]) -> None:
     http, _ = client
     sign_in(http, "vera")

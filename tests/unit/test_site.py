@@ -533,6 +533,18 @@ def test_site_models_are_frozen() -> None:
             "cameras[0].fps",
             "duplicate key",
         ),
+        (
+            SMALL_SITE + "time_zone: Europe/Atlantis\n",
+            len(SMALL_SITE.splitlines()) + 1,
+            "time_zone",
+            "unknown time zone 'Europe/Atlantis'",
+        ),
+        (
+            SMALL_SITE + "shifts: '06:00,25:00'\n",
+            len(SMALL_SITE.splitlines()) + 1,
+            "shifts",
+            "25:00",
+        ),
     ],
     ids=[
         "typo-in-a-key",
@@ -560,6 +572,8 @@ def test_site_models_are_frozen() -> None:
         "missing-section",
         "duplicate-top-level-key",
         "duplicate-nested-key",
+        "unknown-time-zone",
+        "bad-shift-start",
     ],
 )
 def test_a_bad_site_names_source_line_field_and_problem(

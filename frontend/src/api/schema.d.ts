@@ -1369,7 +1369,17 @@ export interface components {
             };
             /** Regions */
             regions: components["schemas"]["RegionShape"][];
+            /**
+             * Shifts
+             * @description The shift starts reports cut by default.
+             */
+            shifts: string;
             thresholds: components["schemas"]["ThresholdsView"];
+            /**
+             * Time Zone
+             * @description The IANA zone reports cut days and shifts in.
+             */
+            time_zone: string;
         };
         /**
          * StateView
@@ -1897,10 +1907,10 @@ export interface operations {
                 until?: string | null;
                 /** @description Periods: each shift, each local day, or the whole range. */
                 by?: "shift" | "day" | "range";
-                /** @description Shift starts on the local clock, e.g. `06:00,14:00,22:00` or `early=06:00,late=14:00,night=22:00`; default `06:00,14:00,22:00`. */
+                /** @description Shift starts on the local clock, e.g. `06:00,14:00,22:00` or `early=06:00,late=14:00,night=22:00`; default: the site's `shifts` (unset: `06:00,14:00,22:00`). */
                 shifts?: string | null;
-                /** @description IANA time zone days and shifts are cut in, e.g. Asia/Seoul. */
-                tz?: string;
+                /** @description IANA time zone days and shifts are cut in, e.g. Asia/Seoul; default: the site's `time_zone`. */
+                tz?: string | null;
             };
             header?: never;
             path?: never;
@@ -2489,8 +2499,8 @@ export interface operations {
     export_residences_csv_api_exports_residences_csv_get: {
         parameters: {
             query?: {
-                /** @description IANA time zone days and shifts are cut in, e.g. Asia/Seoul. */
-                tz?: string;
+                /** @description IANA time zone days and shifts are cut in, e.g. Asia/Seoul; default: the site's `time_zone`. */
+                tz?: string | null;
                 /** @description Window start, ISO 8601 with offset; default: 24 h before `until`. */
                 since?: string | null;
                 /** @description Window end, ISO 8601 with offset; default and latest: now. */
@@ -2550,8 +2560,8 @@ export interface operations {
     export_residences_pdf_api_exports_residences_pdf_get: {
         parameters: {
             query?: {
-                /** @description IANA time zone days and shifts are cut in, e.g. Asia/Seoul. */
-                tz?: string;
+                /** @description IANA time zone days and shifts are cut in, e.g. Asia/Seoul; default: the site's `time_zone`. */
+                tz?: string | null;
                 /** @description Window start, ISO 8601 with offset; default: 24 h before `until`. */
                 since?: string | null;
                 /** @description Window end, ISO 8601 with offset; default and latest: now. */
@@ -2611,8 +2621,8 @@ export interface operations {
     export_residences_xlsx_api_exports_residences_xlsx_get: {
         parameters: {
             query?: {
-                /** @description IANA time zone days and shifts are cut in, e.g. Asia/Seoul. */
-                tz?: string;
+                /** @description IANA time zone days and shifts are cut in, e.g. Asia/Seoul; default: the site's `time_zone`. */
+                tz?: string | null;
                 /** @description Window start, ISO 8601 with offset; default: 24 h before `until`. */
                 since?: string | null;
                 /** @description Window end, ISO 8601 with offset; default and latest: now. */
@@ -2678,10 +2688,10 @@ export interface operations {
                 until?: string | null;
                 /** @description Periods: each shift, each local day, or the whole range. */
                 by?: "shift" | "day" | "range";
-                /** @description Shift starts on the local clock, e.g. `06:00,14:00,22:00` or `early=06:00,late=14:00,night=22:00`; default `06:00,14:00,22:00`. */
+                /** @description Shift starts on the local clock, e.g. `06:00,14:00,22:00` or `early=06:00,late=14:00,night=22:00`; default: the site's `shifts` (unset: `06:00,14:00,22:00`). */
                 shifts?: string | null;
-                /** @description IANA time zone days and shifts are cut in, e.g. Asia/Seoul. */
-                tz?: string;
+                /** @description IANA time zone days and shifts are cut in, e.g. Asia/Seoul; default: the site's `time_zone`. */
+                tz?: string | null;
             };
             header?: never;
             path?: never;
@@ -2743,10 +2753,10 @@ export interface operations {
                 until?: string | null;
                 /** @description Periods: each shift, each local day, or the whole range. */
                 by?: "shift" | "day" | "range";
-                /** @description Shift starts on the local clock, e.g. `06:00,14:00,22:00` or `early=06:00,late=14:00,night=22:00`; default `06:00,14:00,22:00`. */
+                /** @description Shift starts on the local clock, e.g. `06:00,14:00,22:00` or `early=06:00,late=14:00,night=22:00`; default: the site's `shifts` (unset: `06:00,14:00,22:00`). */
                 shifts?: string | null;
-                /** @description IANA time zone days and shifts are cut in, e.g. Asia/Seoul. */
-                tz?: string;
+                /** @description IANA time zone days and shifts are cut in, e.g. Asia/Seoul; default: the site's `time_zone`. */
+                tz?: string | null;
             };
             header?: never;
             path?: never;
@@ -2808,10 +2818,10 @@ export interface operations {
                 until?: string | null;
                 /** @description Periods: each shift, each local day, or the whole range. */
                 by?: "shift" | "day" | "range";
-                /** @description Shift starts on the local clock, e.g. `06:00,14:00,22:00` or `early=06:00,late=14:00,night=22:00`; default `06:00,14:00,22:00`. */
+                /** @description Shift starts on the local clock, e.g. `06:00,14:00,22:00` or `early=06:00,late=14:00,night=22:00`; default: the site's `shifts` (unset: `06:00,14:00,22:00`). */
                 shifts?: string | null;
-                /** @description IANA time zone days and shifts are cut in, e.g. Asia/Seoul. */
-                tz?: string;
+                /** @description IANA time zone days and shifts are cut in, e.g. Asia/Seoul; default: the site's `time_zone`. */
+                tz?: string | null;
             };
             header?: never;
             path?: never;

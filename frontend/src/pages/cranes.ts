@@ -74,6 +74,8 @@ export const cranesPage: Page = (_context, root) => {
   function draw(report: Utilization): void {
     body.replaceChildren(
       h("p", { class: "legend" }, ...PARTS.map(([, name]) => h("span", { class: `key part-key-${name}` }, name))),
+      // Periods are cut on the site's clock: say which, or a night shift looks misplaced.
+      h("p", { class: "hint" }, `Days and shifts on the ${report.tz} clock${report.shifts ? `; shifts ${report.shifts.map((shift) => `${shift.name} from ${shift.start}`).join(", ")}` : ""}.`),
       table("Whole range", report.totals),
       ...report.periods.map((period) => table(period.label, period.cranes)),
     );
