@@ -16,6 +16,9 @@ What is counted and where:
 - ``forgetrace_log_head`` and ``forgetrace_projection_position``: the log's last position and
   the last one the live projection folded; their difference is the projection's backlog.
 - ``forgetrace_live_clients``: Server-Sent Events clients connected.
+- ``forgetrace_camera_fps{camera}`` and ``forgetrace_camera_up{camera}``: each camera's frame
+  rate and whether it is live, as ingest last reported (``backend.camera_board``; 0 once the
+  report is stale).
 - ``forgetrace_http_requests_total{method,route,status}`` and
   ``forgetrace_http_request_duration_seconds{method,route}``: by route *template*
   (``/api/cranes/{crane}/trajectory``), never the raw path, so crane names and workpiece ids
@@ -24,8 +27,9 @@ What is counted and where:
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from datetime import datetime
+from typing import TypeAlias
 
 from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest
 from prometheus_client.core import GaugeMetricFamily, Metric
@@ -43,11 +47,15 @@ LAG_BUCKETS = (0.5, 1.0, 2.5, 5.0, 10.0, 20.0, 30.0, 60.0, 120.0, 300.0, 900.0, 
 LATENCY_BUCKETS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0)
 
 
+Reading: TypeAlias = tuple[str, Callable[[], float | None]]
+LabelledReading: TypeAlias = tuple[str, str, Callable[[], Mapping[str, float]]]
+
+
 class _Gauges(Collector):
     """Gauges read when scraped: nothing has to keep them up to date."""
 
-    def __init__(self, readings: dict[str, tuple[str, Callable[[], float | None]]]) -> None:
-        self.readings = readings
+    def __init__(self, readings: dict[str, Reading], labelled: dict[str, LabelledReading]) -> None:
+        self.readings, self.labelled = readings, labelled
 
     def collect(self) -> Iterable[Metric]:
         for name, (documentation, read) in self.readings.items():
@@ -57,10 +65,18 @@ class _Gauges(Collector):
                 value = None
             if value is not None:
                 yield GaugeMetricFamily(name, documentation, value=value)
+        for name, (documentation, label, read_all) in self.labelled.items():
+            family = GaugeMetricFamily(name, documentation, labels=[label])
+            for key, value in read_all().items():
+                family.add_metric([key], value)
+            yield family
 
     def describe(self) -> Iterable[Metric]:
         # Describing without reading: registering must not query the store.
-        return [GaugeMetricFamily(name, doc) for name, (doc, _) in self.readings.items()]
+        return [GaugeMetricFamily(name, doc) for name, (doc, _) in self.readings.items()] + [
+            GaugeMetricFamily(name, doc, labels=[label])
+            for name, (doc, label, _) in self.labelled.items()
+        ]
 
 
 class Metrics:
@@ -97,12 +113,19 @@ class Metrics:
             buckets=LATENCY_BUCKETS,
             registry=self.registry,
         )
-        self._gauges: dict[str, tuple[str, Callable[[], float | None]]] = {}
-        self.registry.register(_Gauges(self._gauges))
+        self._gauges: dict[str, Reading] = {}
+        self._labelled: dict[str, LabelledReading] = {}
+        self.registry.register(_Gauges(self._gauges, self._labelled))
 
     def gauge(self, name: str, documentation: str, read: Callable[[], float | None]) -> None:
         """A gauge whose value ``read`` gives at each scrape (None: leave it out this time)."""
         self._gauges[name] = (documentation, read)
+
+    def labelled_gauge(
+        self, name: str, documentation: str, label: str, read: Callable[[], Mapping[str, float]]
+    ) -> None:
+        """A gauge with one series per key of what ``read`` gives at each scrape."""
+        self._labelled[name] = (documentation, label, read)
 
     def appended(self, facts: Iterable[Fact], ingested_at: datetime | None = None) -> None:
         """Count facts just written to the log; with ``ingested_at`` (facts from perception,

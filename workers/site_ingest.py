@@ -12,7 +12,8 @@ end (files) or ``stop`` is set (a signal), while the emitter sends from a thread
 slow or absent backend never holds perception up. Camera health is logged when a camera's
 state changes (a drop is a warning) and summarised every ``health_every_s``; with
 ``health_file`` the latest health of every camera is also written there as JSON (atomically),
-for a supervisor or a status page to read.
+for a supervisor or a status page to read. With a ``reporter`` (``workers.camera_reports``)
+the health and each camera's latest annotated frame go to the backend's camera page as well.
 
 At the end of the input the open proposals are closed and decided (``SitePipeline.finish``);
 on a stop they are not: an interval cut short by a restart is not a handling. Either way the
@@ -32,6 +33,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from workers.camera_reports import CameraReporter
 from workers.emit import Emitter
 from workers.pipeline import SitePipeline
 from workers.sources import CameraHealth, CameraState, FrameSource
@@ -64,10 +66,12 @@ class SiteIngest:
         health_every_s: float = 30.0,
         health_file: Path | None = None,
         drain_s: float = 30.0,
+        reporter: CameraReporter | None = None,
     ) -> None:
         self.pipeline, self.sources, self.synchroniser = pipeline, list(sources), synchroniser
         self.emitter = emitter
         self.health_every_s, self.health_file, self.drain_s = health_every_s, health_file, drain_s
+        self.reporter = reporter
         self._states: dict[str, CameraState] = {}
         self._last_summary = -float("inf")
 
@@ -77,6 +81,8 @@ class SiteIngest:
             target=self.emitter.run, args=(sending_stop,), name="emitter", daemon=True
         )
         sender.start()
+        if self.reporter is not None:
+            self.reporter.start()
         ended, steps = False, 0
         try:
             instants = iter(self.synchroniser)
@@ -84,14 +90,16 @@ class SiteIngest:
                 mark = time.perf_counter()
                 instant = next(instants, None)
                 decode_s = time.perf_counter() - mark
-                self._watch_health()
+                health = self._watch_health()
                 if instant is None:
                     ended = True
                     break
                 if stop.is_set():
                     break
-                self.pipeline.step(instant.time, instant.frames, decode_s=decode_s)
+                result = self.pipeline.step(instant.time, instant.frames, decode_s=decode_s)
                 steps += 1
+                if self.reporter is not None:
+                    self.reporter.offer(health, instant.frames, result.perceived)
             if ended:
                 self.pipeline.finish()
             else:
@@ -106,7 +114,10 @@ class SiteIngest:
             pending = self._drain()
             for source in self.sources:
                 source.close()
-            self._watch_health(force=True)
+            health = self._watch_health(force=True)
+            if self.reporter is not None:
+                self.reporter.offer(health, force=True)  # the page shows the cameras closed
+                self.reporter.stop()
         counts = self.pipeline.counts
         return IngestReport(steps, counts.facts, counts.positions, ended, pending)
 
@@ -124,7 +135,7 @@ class SiteIngest:
             log.warning("%d batch(es) still spooled; they are sent on the next start", pending)
         return pending
 
-    def _watch_health(self, force: bool = False) -> None:
+    def _watch_health(self, force: bool = False) -> list[CameraHealth]:
         health = [source.health() for source in self.sources]
         finished = {source.camera_id for source in self.sources if source.finished}
         changed = False
@@ -164,6 +175,7 @@ class SiteIngest:
             changed = True
         if changed and self.health_file is not None:
             write_health(self.health_file, health)
+        return health
 
 
 def health_json(health: Sequence[CameraHealth]) -> dict[str, Any]:

@@ -27,6 +27,7 @@ from fastapi import Depends, FastAPI, HTTPException, Query, Request, status
 from fastapi.responses import JSONResponse
 
 from backend.api.analytics import analytics_router
+from backend.api.cameras import cameras_router
 from backend.api.commands import commands_router
 from backend.api.contract import allow_every_method, document_shared_answers
 from backend.api.exports import exports_router
@@ -40,6 +41,7 @@ from backend.api.query_types import Instant
 from backend.api.roles import Permission, require
 from backend.api.schemas import Health, SiteView, StateView
 from backend.api.sessions import sessions_router
+from backend.camera_board import CameraBoard
 from backend.domain.fsm import ShopState
 from backend.domain.projection import state_json
 from backend.domain.site import Site
@@ -134,6 +136,15 @@ def create_app(
     )
     metrics.gauge(
         "forgetrace_live_clients", "Live stream (SSE) clients connected.", lambda: live.clients
+    )
+    board = CameraBoard([camera.id for camera in site.cameras], _utc_now)
+    app.state.cameras = board  # the demo's in-process feed reports here (backend.demo.twin)
+    app.include_router(cameras_router(board, tokens))
+    metrics.labelled_gauge(
+        "forgetrace_camera_fps", "Frames a second, as ingest last reported.", "camera", board.fps
+    )
+    metrics.labelled_gauge(
+        "forgetrace_camera_up", "1 while ingest reports the camera live.", "camera", board.up
     )
     app.include_router(analytics_router(store, projector, site, clock or _utc_now))
     app.include_router(exports_router(store, projector, site, clock or _utc_now))

@@ -66,7 +66,9 @@ def ingest_item_schemas() -> tuple[dict[str, Any], dict[str, Any], dict[str, Any
     return fact, position, components
 
 
-def _batch_body(key: str, description: str, item: dict[str, Any]) -> dict[str, Any]:
+def batch_body(
+    key: str, description: str, item: dict[str, Any], max_items: int = MAX_BATCH_ITEMS
+) -> dict[str, Any]:
     """The request body's OpenAPI description (the body is parsed by hand, see the module)."""
     schema = {
         "type": "object",
@@ -75,7 +77,7 @@ def _batch_body(key: str, description: str, item: dict[str, Any]) -> dict[str, A
         "properties": {
             key: {
                 "type": "array",
-                "maxItems": MAX_BATCH_ITEMS,
+                "maxItems": max_items,
                 "items": item,
                 "description": description,
             }
@@ -111,7 +113,7 @@ def ingest_router(
         "/facts",
         response_model=FactsIngested,
         responses={**_ERRORS, 409: {"model": EventIdConflict}},
-        openapi_extra=_batch_body(
+        openapi_extra=batch_body(
             "facts",
             "Recorded facts in DESIGN.md's JSON forms, each with `type`; `id` optional.",
             fact_item,
@@ -121,7 +123,7 @@ def ingest_router(
         request: Request, token: Annotated[ApiToken, ingest_scope]
     ) -> FactsIngested | JSONResponse:
         """Append a batch of recorded facts to the log, all or nothing, idempotently."""
-        body = await _read_body(request, max_body_bytes)
+        body = await read_body(request, max_body_bytes)
         try:
             return await run_in_threadpool(append_facts, body, token.name)
         except EventIdReused as exc:
@@ -155,7 +157,7 @@ def ingest_router(
         "/telemetry",
         response_model=TelemetryIngested,
         responses=_ERRORS,
-        openapi_extra=_batch_body(
+        openapi_extra=batch_body(
             "positions",
             "CranePosition objects (`type` may be left out): crane, time, x, y, z.",
             position_item,
@@ -165,7 +167,7 @@ def ingest_router(
         request: Request, token: Annotated[ApiToken, ingest_scope]
     ) -> TelemetryIngested:
         """Store a batch of crane positions; a position already stored is skipped."""
-        body = await _read_body(request, max_body_bytes)
+        body = await read_body(request, max_body_bytes)
         return await run_in_threadpool(append_telemetry, body, token.name)
 
     def append_telemetry(body: bytes, sender: str) -> TelemetryIngested:
@@ -177,7 +179,7 @@ def ingest_router(
     return router
 
 
-async def _read_body(request: Request, max_bytes: int) -> bytes:
+async def read_body(request: Request, max_bytes: int) -> bytes:
     """The request body, refused with 413 as soon as it is known to exceed ``max_bytes``."""
     declared = request.headers.get("content-length", "")
     if declared.isdigit() and int(declared) > max_bytes:
@@ -195,7 +197,7 @@ async def _read_body(request: Request, max_bytes: int) -> bytes:
 def _too_large(what: str, max_bytes: int) -> HTTPException:
     return HTTPException(
         status_code=status.HTTP_413_CONTENT_TOO_LARGE,
-        detail=f"{what}, a batch may hold at most {max_bytes} bytes: send smaller batches",
+        detail=f"{what}; at most {max_bytes} bytes are read here: send less at a time",
     )
 
 

@@ -75,7 +75,9 @@ def run(args: argparse.Namespace) -> int:
     else:
         from backend.demo.twin import TwinFeeder
 
-        target = TwinFeeder(run_dir, store, site, estimator, classifier, speed=args.speed).run
+        target = TwinFeeder(
+            run_dir, store, site, estimator, classifier, speed=args.speed, cameras=app.state.cameras
+        ).run
     feed = threading.Thread(target=target, args=(stop,), name="demo-feed", daemon=True)
     feed.start()
     print(f"forgetrace demo: http://127.0.0.1:{args.port}/ (Ctrl-C to stop)", flush=True)

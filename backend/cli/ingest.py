@@ -92,6 +92,7 @@ def _ingest(args: argparse.Namespace, stop: threading.Event) -> int:
     from pydantic import ValidationError
 
     from backend.settings import load_settings
+    from workers.camera_reports import CameraReporter, http_delivery
     from workers.emit import Emitter, SpoolBusy
     from workers.perception import FrontEnd
     from workers.pipeline import SitePipeline
@@ -147,6 +148,7 @@ def _ingest(args: argparse.Namespace, stop: threading.Event) -> int:
         health_every_s=args.health_every,
         health_file=args.health_file,
         drain_s=args.drain_timeout,
+        reporter=CameraReporter(http_delivery(settings.backend_url, token)),
     )
     report = _run_until(ingest, stop, args.until_end)
     log.info(

@@ -7,7 +7,8 @@ plant runs: its three camera videos read at real pace (``speed`` times faster if
 ``workers.pipeline.SitePipeline`` (pose, tracking, localization, proposals, the activity
 classifier), the telemetry and the recognised primitives appended as they are decided, and the
 workpieces registered and dispatched when the run's MES feed says so (the non-perceived facts of
-its truth, never its true ``ActivityObserved``).
+its truth, never its true ``ActivityObserved``). With ``cameras`` (the API's board) the camera
+page gets each camera's health and annotated latest frame, as ``forgetrace ingest`` sends them.
 
 Times are moved to "now": every fact and position is shifted by the wall clock's distance from
 the run's start when playing began, so the live map and the Gantt show the present shift. The
@@ -25,11 +26,13 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
+from backend.camera_board import CameraBoard, CameraFrame, CameraReport
 from backend.domain.events import ActivityObserved, CranePosition, Fact
 from backend.domain.site import Site
 from backend.store.base import EventStore
 from backend.store.errors import StoreClosed
 from sim.mes_feed import mes_facts
+from workers.camera_reports import CameraReporter, CameraUpdate, Delivery
 from workers.pipeline import ActivityClassifier, Decision, SitePipeline
 from workers.pose import PoseEstimator
 
@@ -96,6 +99,32 @@ class ShiftedStoreSink:
         self.facts += 1
 
 
+def board_delivery(board: CameraBoard, offset: timedelta) -> Delivery:
+    """Camera reports handed to the API's board in this process, times moved to now."""
+
+    def deliver(update: CameraUpdate) -> None:
+        board.report(
+            [
+                CameraReport(
+                    camera=health.camera_id,
+                    state=health.state.value,
+                    fps=health.fps,
+                    frames_received=health.frames_received,
+                    last_frame_time=None
+                    if health.last_frame_time is None
+                    else health.last_frame_time + offset,
+                    reconnects=health.reconnects,
+                    last_error=health.last_error,
+                )
+                for health in update.health
+            ]
+        )
+        for camera, (taken, jpeg) in update.frames.items():
+            board.show_frame(camera, CameraFrame(taken + offset, jpeg))
+
+    return deliver
+
+
 @dataclass
 class TwinFeeder:
     """Plays a generated run's videos through the pipeline into ``store`` (module docstring)."""
@@ -107,6 +136,8 @@ class TwinFeeder:
     classifier: ActivityClassifier
     speed: float = 1.0
     clock: Callable[[], datetime] = _utc_now
+    cameras: CameraBoard | None = None
+    """Where the camera page's health and frames go (the API's ``app.state.cameras``)."""
     finished: threading.Event = field(default_factory=threading.Event)
 
     def __post_init__(self) -> None:
@@ -138,6 +169,9 @@ class TwinFeeder:
             pipeline = SitePipeline(
                 self.site, FrontEnd(self.site, self.estimator), self.classifier, sink
             )
+            reporter = None
+            if self.cameras is not None:
+                reporter = CameraReporter(board_delivery(self.cameras, offset))
             period_s = 1.0 / self.site.cameras[0].fps
             began = time.monotonic()
             pending = 0
@@ -146,8 +180,13 @@ class TwinFeeder:
                 if stop.wait(max(0.0, due - time.monotonic())):
                     return
                 pending = self._register(feed, pending, instant.time, offset)
-                pipeline.step(instant.time, instant.frames)
+                result = pipeline.step(instant.time, instant.frames)
+                if reporter is not None:
+                    health = [source.health() for source in sources]
+                    reporter.offer(health, instant.frames, result.perceived)
             pipeline.finish()
+            if reporter is not None:
+                reporter.offer([source.health() for source in sources], force=True)
             self._register(feed, pending, datetime.max.replace(tzinfo=UTC), offset)
             log.info(
                 "demo feed: the run is over (%d facts, %d positions)",

@@ -4,6 +4,7 @@ import "./style.css";
 import { api, atLeast, whenSignedOut, type Role } from "./api/client";
 import type { Context, Page } from "./app";
 import { clear, h } from "./dom";
+import { camerasPage } from "./pages/cameras";
 import { cranesPage } from "./pages/cranes";
 import { errorsPage } from "./pages/errors";
 import { eventsPage } from "./pages/events";
@@ -26,6 +27,7 @@ const ROUTES: Route[] = [
   { path: "workpieces", title: "Workpieces", page: workpiecesPage, least: "viewer" },
   { path: "cranes", title: "Cranes", page: cranesPage, least: "viewer" },
   { path: "events", title: "Event log", page: eventsPage, least: "viewer" },
+  { path: "cameras", title: "Cameras", page: camerasPage, least: "viewer" },
   { path: "reports", title: "Reports", page: reportsPage, least: "manager" },
 ];
 

@@ -11,12 +11,16 @@ import csv
 import io
 from typing import Any
 
+import numpy as np
 import openpyxl
 import pypdf
 from playwright.sync_api import Page, expect
 
+from backend.camera_board import CameraFrame, CameraReport
 from backend.domain.events import ActivityObserved, CranePosition
 from tests.e2e.conftest import Shop, SignIn, at, screenshot
+from workers.camera_reports import annotated_jpeg
+from workers.perception import PerceptionStep
 
 
 def workpiece(page: Page, piece: str) -> Any:
@@ -234,3 +238,35 @@ def test_a_lost_connection_is_shown_and_the_stream_resumes_without_a_gap(
     expect(banner).to_be_hidden()
     expect(workpiece(page, "WP2")).to_have_attribute("data-state", "Placed")
     expect(crane(page, "crane-1")).to_have_attribute("data-state", "Idle")
+
+
+def test_the_cameras_page_shows_each_cameras_health_and_latest_frame(
+    sign_in: SignIn, shop: Shop
+) -> None:
+    assert shop.backend.app is not None
+    board = shop.backend.app.state.cameras  # what POST /api/ingest/cameras fills
+    image = np.full((480, 640, 3), 70, np.uint8)
+    step = PerceptionStep(time=at(200), detections={}, tracks={"c1": []}, positions=[])
+    board.report(
+        [
+            CameraReport("c1", "live", 1.0, 200, at(200), 0, None),
+            CameraReport("c2", "down", 0.0, 150, at(150), 3, "rtsp://*:*@10.0.0.6/s: timed out"),
+        ]
+    )
+    board.show_frame("c1", CameraFrame(at(200), annotated_jpeg(image, step, "c1")))
+    page = sign_in("viewer")
+
+    page.get_by_role("link", name="Cameras").click()
+
+    c1, c2, c3 = (page.locator(f"[data-camera='{c}']") for c in ("c1", "c2", "c3"))
+    expect(c1).to_have_attribute("data-state", "live")
+    expect(c1.locator("[data-field='frame-rate']")).to_have_text("1.00 /s")
+    expect(c1.locator("img")).to_be_visible()
+    assert page.evaluate("document.querySelector(\"[data-camera='c1'] img\").naturalWidth") == 640
+    expect(c2.locator(".camera-state")).to_have_text("● down")
+    expect(c2.locator("[data-field='last-error']")).to_have_text("rtsp://*:*@10.0.0.6/s: timed out")
+    expect(c3.locator(".camera-state")).to_have_text("● no report")
+    screenshot(page, "cameras")
+
+    board.report([CameraReport("c3", "live", 1.0, 5, at(205), 0, None)])
+    expect(c3).to_have_attribute("data-state", "live")  # the page polls: no reload

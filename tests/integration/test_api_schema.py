@@ -86,11 +86,12 @@ CONFIG = SchemathesisConfig.from_dict(
         },
         "operations": [
             {
-                # A place must lie on the site's floorplan, a recovery gives both x and y or
-                # neither, an opaque cursor must be one this API issued: limits of the site,
-                # between fields and of the server, which the schema does not state. 422
+                # A place must lie on the site's floorplan, a camera must be one of the site's,
+                # a recovery gives both x and y or neither, an opaque cursor must be one this
+                # API issued, a frame must be a JPEG, not any bytes: limits of the site, between
+                # fields, of the server and of a format, which the schema does not state. 422
                 # names the field.
-                "include-path-regex": "^/api/(commands/|ingest/facts$|events$)",
+                "include-path-regex": "^/api/(commands/|ingest/facts$|ingest/cameras|events$)",
                 "checks": {
                     "positive_data_acceptance": {
                         "expected-statuses": ["2xx", "401", "403", "404", "409", "422"]

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from backend.camera_board import CameraBoard
 from backend.cli.main import main
 from backend.demo.twin import RUN_MARKER, TwinFeeder, demo_run
 from backend.domain.events import ActivityObserved, keyed_event_id
@@ -36,8 +37,17 @@ def run_dir(short_demo_run: Path) -> Path:
 
 
 @pytest.fixture(scope="module")
+def board(run_dir: Path) -> CameraBoard:
+    """The camera page's board, as the demo's API holds it (``app.state.cameras``)."""
+    return CameraBoard([c.id for c in load_site(run_dir / "site.yaml").cameras], lambda: NOW)
+
+
+@pytest.fixture(scope="module")
 def played(
-    run_dir: Path, grasping_model: Path, tmp_path_factory: pytest.TempPathFactory
+    run_dir: Path,
+    grasping_model: Path,
+    board: CameraBoard,
+    tmp_path_factory: pytest.TempPathFactory,
 ) -> EventStore:
     url = f"sqlite:///{tmp_path_factory.mktemp('store') / 'demo.db'}"
     upgrade(url)
@@ -51,6 +61,7 @@ def played(
         OnnxActivityClassifier(grasping_model),
         speed=1000.0,
         clock=lambda: NOW,
+        cameras=board,
     )
     feeder.run(threading.Event())
     assert feeder.finished.is_set()
@@ -85,6 +96,20 @@ def test_the_cranes_telemetry_is_stored_moved_to_now(played: EventStore) -> None
     assert len(positions) > DURATION_S  # two cranes, most seconds placed
     assert min(p.time for p in positions) >= NOW - timedelta(seconds=1)
     assert max(p.time for p in positions) <= NOW + timedelta(seconds=DURATION_S)
+
+
+def test_the_camera_page_gets_each_cameras_frame_and_its_end_moved_to_now(
+    played: EventStore, board: CameraBoard
+) -> None:
+    for status in board.statuses():
+        assert status.state == "down", status  # a file that ended is down, and says so
+        assert status.report is not None
+        assert status.report.frames_received > 0
+        assert status.frame_time is not None
+        assert NOW <= status.frame_time <= NOW + timedelta(seconds=DURATION_S)
+        frame = board.frame(status.camera)
+        assert frame is not None
+        assert frame.jpeg.startswith(b"\xff\xd8\xff")
 
 
 def test_a_set_stop_event_ends_the_feed_before_the_first_frame(

@@ -9,7 +9,8 @@ the same ids, and the same telemetry, exactly once.
 - The backend is stopped while ingest runs and started again: the batches made meanwhile wait
   in the spool and go out when it is back; nothing is lost or doubled.
 - SIGTERM stops ingest cleanly at real pace: exit 0, the spool delivered, what was stored is
-  what the pipeline had produced up to then.
+  what the pipeline had produced up to then. Meanwhile the camera page's board shows every
+  camera live, with a frame of its own size.
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ import sys
 from collections.abc import Iterator
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 import yaml
 
@@ -176,6 +179,13 @@ def test_sigterm_stops_ingest_cleanly_with_everything_delivered(
     )
     try:
         wait_until(lambda: len(stored_positions(store, site)) >= 4, "telemetry at real pace", 60)
+        assert live.app is not None
+        board = live.app.state.cameras
+        wait_until(
+            lambda: all(s.state == "live" and s.frame_time for s in board.statuses()),
+            "every camera reported live, with a frame",
+            30,
+        )
         ingest.send_signal(signal.SIGTERM)
         assert ingest.wait(timeout=30) == 0, log.read_text()
     finally:
@@ -195,3 +205,8 @@ def test_sigterm_stops_ingest_cleanly_with_everything_delivered(
     assert "stopped" in text
     assert health.is_file()
     assert set(yaml.safe_load(health.read_text())["cameras"]) == {"c1", "c2", "c3"}
+    for camera in site.cameras:
+        frame = board.frame(camera.id)
+        image = cv2.imdecode(np.frombuffer(frame.jpeg, np.uint8), cv2.IMREAD_COLOR)
+        assert image is not None, f"{camera.id}: not a JPEG"
+        assert image.shape == (camera.frame_height_px, camera.frame_width_px, 3)

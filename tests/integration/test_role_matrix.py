@@ -24,6 +24,7 @@ from fastapi.testclient import TestClient
 
 from backend.api.app import create_app
 from backend.api.roles import Permission, require
+from backend.camera_board import CameraFrame
 from backend.domain.events import CraneFailed, Fact, WorkpieceRegistered
 from backend.sites import default_site
 from backend.store import open_store
@@ -33,6 +34,8 @@ from backend.store.users import ROLES, open_user_registry
 from tests.support.accounts import FAST_ARGON2, PASSWORD, sign_in
 
 Endpoint = tuple[str, str]
+JPEG = b"\xff\xd8\xff\xe0 a frame \xff\xd9"
+"""Start and end markers are all the API checks of a frame."""
 SEEDED_AT = datetime(2024, 10, 1, 6, 0, tzinfo=UTC)
 PRINCIPALS = ("anonymous", *ROLES, "worker", "exporter")
 TOKEN_SCOPES = {"worker": "ingest", "exporter": "export"}
@@ -54,6 +57,10 @@ ROUTES: dict[Endpoint, tuple[int, ...]] = {
     ("GET",    "/api/events"):           (401,  200,   200,    200,  200,  403,  403),
     ("POST",   "/api/ingest/facts"):     (401,  401,   401,    401,  401,  200,  403),
     ("POST",   "/api/ingest/telemetry"): (401,  401,   401,    401,  401,  200,  403),
+    ("POST",   "/api/ingest/cameras"):   (401,  401,   401,    401,  401,  200,  403),
+    ("POST",   "/api/ingest/cameras/{camera}/frame"): (401, 401, 401, 401, 401, 204, 403),
+    ("GET",    "/api/cameras"):          (401,  200,   200,    200,  200,  403,  403),
+    ("GET",    "/api/cameras/{camera}/frame"): (401, 200,  200,    200,  200,  403,  403),
     # Commands answer 409 to whoever may send them: SEEDS makes each one refused by the FSM,
     # so the answer does not depend on which caller the matrix tries first.
     ("POST",   "/api/commands/register"):  (401, 403,  409,    409,  409,  403,  403),
@@ -92,6 +99,12 @@ REQUESTS: dict[Endpoint, dict[str, Any]] = {
     ("POST", "/api/session"): {"json": {"username": "login-check", "password": PASSWORD}},
     ("POST", "/api/ingest/facts"): {"json": {"facts": []}},
     ("POST", "/api/ingest/telemetry"): {"json": {"positions": []}},
+    ("POST", "/api/ingest/cameras"): {"json": {"cameras": []}},
+    ("POST", "/api/ingest/cameras/{camera}/frame"): {
+        "params": {"time": "2024-10-01T06:00:00Z"},
+        "content": JPEG,
+        "headers": {"Content-Type": "image/jpeg"},
+    },
     ("POST", "/api/commands/register"): {
         "json": {"workpiece": "WP-M1", "x": 1_000.0, "y": 1_000.0, "reason": "r", "based_on": 2}
     },
@@ -109,6 +122,8 @@ PATHS: dict[Endpoint, str] = {
     ("GET", "/api/cranes/{crane}/suggestions"): "/api/cranes/crane-2/suggestions",
     ("GET", "/api/workpieces/{workpiece}/history"): "/api/workpieces/WP-M1/history",
     ("GET", "/api/cranes/{crane}/trajectory"): "/api/cranes/crane-1/trajectory",
+    ("POST", "/api/ingest/cameras/{camera}/frame"): "/api/ingest/cameras/c1/frame",
+    ("GET", "/api/cameras/{camera}/frame"): "/api/cameras/c2/frame",
 }
 """The path each route with parameters is called at."""
 
@@ -170,6 +185,7 @@ def apps(database_url: str) -> Iterator[tuple[FastAPI, FastAPI, dict[str, str]]]
         }
         store.append(SEEDS)
         shipped = create_app(store, default_site(), tokens=tokens, users=users)
+        shipped.state.cameras.show_frame("c2", CameraFrame(SEEDED_AT, JPEG))  # readers get 200
         # The live stream ends at once here: the matrix reads whole answers.
         shipped.state.live.max_stream_s = 0.0
         probed = create_app(store, default_site(), tokens=tokens, users=users)
@@ -230,7 +246,9 @@ def test_each_route_answers_each_caller_as_designed(
     method, path = endpoint
 
     url = PATHS.get(endpoint, path)
-    answer = client.request(method, url, headers=headers, **REQUESTS.get(endpoint, {}))
+    sent = dict(REQUESTS.get(endpoint, {}))
+    headers = {**headers, **sent.pop("headers", {})}
+    answer = client.request(method, url, headers=headers, **sent)
 
     expected = ROUTES[endpoint][PRINCIPALS.index(principal)]
     assert answer.status_code == expected, answer.text

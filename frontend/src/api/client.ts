@@ -21,6 +21,8 @@ export type WorkpieceHistory = Schemas["WorkpieceHistory"];
 export type Residences = Schemas["Residences"];
 export type Utilization = Schemas["Utilization"];
 export type RegisterBody = Schemas["RegisterCommand"];
+export type CameraBoard = Schemas["CameraBoardView"];
+export type CameraHealth = Schemas["CameraHealthView"];
 
 const ROLE_RANK: Record<Role, number> = { viewer: 0, operator: 1, manager: 2, admin: 3 };
 
@@ -152,4 +154,8 @@ export const api = {
     request("GET", `/api/analytics/residences${query({ since, until })}`),
   utilization: (since: string, until: string, by: string): Promise<Utilization> =>
     request("GET", `/api/analytics/utilization${query({ since, until, by })}`),
+  cameras: (): Promise<CameraBoard> => request("GET", "/api/cameras"),
+  /** The latest frame's URL; `version` (its time) makes the browser fetch a new one. */
+  frameUrl: (camera: string, version: string): string =>
+    `/api/cameras/${encodeURIComponent(camera)}/frame${query({ v: version })}`,
 };

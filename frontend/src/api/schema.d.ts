@@ -47,6 +47,46 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/cameras": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Cameras
+         * @description Each of the site's cameras: its health as ingest last reported it.
+         */
+        get: operations["cameras_api_cameras_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/cameras/{camera}/frame": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Latest Frame
+         * @description The camera's latest frame with the pose model's detections drawn on it.
+         */
+        get: operations["latest_frame_api_cameras__camera__frame_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/commands/dispatch": {
         parameters: {
             query?: never;
@@ -326,6 +366,46 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/ingest/cameras": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        get?: never;
+        put?: never;
+        /**
+         * Report Cameras
+         * @description The latest health of some or all of the site's cameras (all or none is kept).
+         */
+        post: operations["report_cameras_api_ingest_cameras_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/ingest/cameras/{camera}/frame": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        get?: never;
+        put?: never;
+        /**
+         * Show Frame
+         * @description The camera's latest frame with the detections drawn, as a JPEG.
+         */
+        post: operations["show_frame_api_ingest_cameras__camera__frame_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/ingest/facts": {
         parameters: {
             query?: never;
@@ -536,6 +616,57 @@ export interface components {
              * @description Floorplan coordinate, mm.
              */
             z: number;
+        };
+        /** CameraBoardView */
+        CameraBoardView: {
+            /** Cameras */
+            cameras: components["schemas"]["CameraHealthView"][];
+            /**
+             * Stale After S
+             * @description A report older than this counts as unknown.
+             */
+            stale_after_s: number;
+        };
+        /** CameraHealthView */
+        CameraHealthView: {
+            /** Camera */
+            camera: string;
+            /**
+             * Fps
+             * @description Frames a second over the latest frames.
+             */
+            fps: number | null;
+            /**
+             * Frame Time
+             * @description The time of the latest frame at `GET /api/cameras/{camera}/frame`.
+             */
+            frame_time: string | null;
+            /** Frames Received */
+            frames_received: number | null;
+            /**
+             * Last Error
+             * @description The source's last error, credentials redacted.
+             */
+            last_error: string | null;
+            /** Last Frame Time */
+            last_frame_time: string | null;
+            /** Reconnects */
+            reconnects: number | null;
+            /**
+             * Reported At
+             * @description When ingest last reported this camera.
+             */
+            reported_at: string | null;
+            /**
+             * State
+             * @description connecting, live, stale, down, or unknown (no fresh report).
+             */
+            state: string;
+        };
+        /** CameraReportsAccepted */
+        CameraReportsAccepted: {
+            /** Accepted */
+            accepted: number;
         };
         /** CameraView */
         CameraView: {
@@ -1963,6 +2094,102 @@ export interface operations {
             };
         };
     };
+    cameras_api_cameras_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["CameraBoardView"];
+                };
+            };
+            /** @description Not signed in (no session cookie or API token, or one that has ended). */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Signed in, but this role or token scope may not do this; or a cookie without its CSRF token. */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    latest_frame_api_cameras__camera__frame_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                camera: string;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description The latest frame. */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "image/jpeg": unknown;
+                };
+            };
+            /** @description Not signed in (no session cookie or API token, or one that has ended). */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Signed in, but this role or token scope may not do this; or a cookie without its CSRF token. */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The site has no such camera, or it has no frame. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Validation Error */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["HTTPValidationError"];
+                };
+            };
+        };
+    };
     dispatch_api_commands_dispatch_post: {
         parameters: {
             query?: never;
@@ -2891,6 +3118,182 @@ export interface operations {
                 content: {
                     "application/json": components["schemas"]["Health"];
                 };
+            };
+        };
+    };
+    report_cameras_api_ingest_cameras_post: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody: {
+            content: {
+                "application/json": {
+                    /** @description Camera health reports; of two for one camera, the later is kept. */
+                    cameras: {
+                        /** Camera */
+                        camera: string;
+                        /** Fps */
+                        fps: number;
+                        /** Frames Received */
+                        frames_received: number;
+                        /** Last Error */
+                        last_error?: string | null;
+                        /** Last Frame Time */
+                        last_frame_time?: string | null;
+                        /** Reconnects */
+                        reconnects: number;
+                        /**
+                         * State
+                         * @enum {string}
+                         */
+                        state: "connecting" | "live" | "stale" | "down";
+                    }[];
+                };
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["CameraReportsAccepted"];
+                };
+            };
+            /** @description The request body is not JSON. */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description No token, an unknown one, or a revoked one. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The token does not grant the `ingest` scope. */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A larger body than a report or frame may be. */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A malformed report or frame: `detail` says what is wrong. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content?: never;
+            };
+        };
+    };
+    show_frame_api_ingest_cameras__camera__frame_post: {
+        parameters: {
+            query: {
+                /** @description The frame's own time (ISO 8601). */
+                time: string;
+            };
+            header?: never;
+            path: {
+                camera: string;
+            };
+            cookie?: never;
+        };
+        requestBody: {
+            content: {
+                "image/jpeg": string;
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            204: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content?: never;
+            };
+            /** @description The request body is not JSON. */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description No token, an unknown one, or a revoked one. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The token does not grant the `ingest` scope. */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The site has no such camera, or it has no frame. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A larger body than a report or frame may be. */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Unsupported Media Type */
+            415: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A malformed report or frame: `detail` says what is wrong. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content?: never;
             };
         };
     };
