@@ -1,14 +1,16 @@
 """How a perception worker hands its output to the backend: batched, spooled, resent.
 
 DESIGN.md principle 7: a worker that cannot reach the backend spools to disk and resends, and
-nothing is lost or logged twice. ``Emitter`` does that for the two ingest endpoints::
+nothing is lost or logged twice. ``Emitter`` does that for the ingest endpoints::
 
     emitter = Emitter("http://backend:8000", token, "/var/spool/forgetrace/site-1")
     emitter.emit_fact(observed)        # ActivityObserved, ...    -> POST /api/ingest/facts
     emitter.emit_position(position)    # CranePosition telemetry  -> POST /api/ingest/telemetry
+    emitter.emit_evidence(keyframe)    # a primitive's keyframe   -> POST /api/ingest/evidence
     emitter.close()                    # sends (or spools) whatever is still buffered
 
-Facts and positions are buffered apart. A flush is due when ``batch_size`` of a kind are
+Facts, positions and keyframes are buffered apart (keyframes at most ``MAX_EVIDENCE_ITEMS`` to a
+batch: they are large). A flush is due when ``batch_size`` of a kind are
 waiting, when the oldest has waited ``flush_interval_s``, or when spooled batches may be
 resent; it seals everything buffered into batches of at most ``batch_size``. A sealed batch is
 written to the spool folder first (one file per batch: written to a hidden temporary name,
@@ -78,8 +80,13 @@ log = logging.getLogger(__name__)
 MAX_BATCH_ITEMS = 5_000
 """The backend's limit on items per request (``backend.api.ingest.MAX_BATCH_ITEMS``)."""
 
-Kind: TypeAlias = Literal["facts", "telemetry"]
-_BODY_KEY: dict[Kind, str] = {"facts": "facts", "telemetry": "positions"}
+Kind: TypeAlias = Literal["facts", "telemetry", "evidence"]
+KINDS: tuple[Kind, ...] = ("facts", "telemetry", "evidence")
+_BODY_KEY: dict[Kind, str] = {"facts": "facts", "telemetry": "positions", "evidence": "evidence"}
+MAX_EVIDENCE_ITEMS = 16
+"""Keyframes per batch: each is a JPEG of up to a few hundred KiB, and the backend reads at most
+16 MiB of a body (``backend.api.ingest.MAX_BODY_BYTES``) and 32 items
+(``backend.api.evidence.MAX_EVIDENCE_ITEMS``)."""
 _RETRYABLE_4XX = frozenset({408, 429})
 _SEQUENCE = re.compile(r"\d{12}")
 _TOKEN_REFUSED = frozenset({401, 403})
@@ -227,10 +234,9 @@ class Spool:
         parts = path.name.split(".")
         if len(parts) != 3 or not parts[0].isdigit() or parts[2] != "json":
             return None
-        if parts[1] == "facts":
-            return "facts"
-        if parts[1] == "telemetry":
-            return "telemetry"
+        for kind in KINDS:
+            if parts[1] == kind:
+                return kind
         return None
 
     @staticmethod
@@ -325,7 +331,7 @@ class Emitter:
         self._transport = transport
         self._clock = clock
         self._spool = Spool(spool_dir)
-        self._buffers: dict[Kind, list[dict[str, Any]]] = {"facts": [], "telemetry": []}
+        self._buffers: dict[Kind, list[dict[str, Any]]] = {kind: [] for kind in KINDS}
         self._oldest_at: float | None = None
         self._buffer_lock = threading.Lock()
         self._send_lock = threading.Lock()
@@ -352,9 +358,17 @@ class Emitter:
             raise TypeError(f"telemetry takes CranePosition, not {type(position).__name__}")
         self._queue("telemetry", position)
 
+    def emit_evidence(self, item: Mapping[str, Any]) -> None:
+        """Queue a keyframe (``event_id``, ``camera``, ``kind``, ``time``, ``jpeg`` in base64)
+        for ``POST /api/ingest/evidence``: spooled and resent like facts."""
+        self._buffer("evidence", dict(item))
+
     def _queue(self, kind: Kind, fact: Fact) -> None:
         item = fact.to_json()
         item.pop("recorded", None)
+        self._buffer(kind, item)
+
+    def _buffer(self, kind: Kind, item: dict[str, Any]) -> None:
         with self._buffer_lock:
             if self._closed:
                 raise RuntimeError("the emitter is closed")
@@ -442,11 +456,14 @@ class Emitter:
         """Move buffered items into spool files, ``batch_size`` at most per file."""
         with self._buffer_lock:
             buffers = self._buffers
-            self._buffers = {"facts": [], "telemetry": []}
+            self._buffers = {kind: [] for kind in KINDS}
             self._oldest_at = None
         for kind, items in buffers.items():
-            for start in range(0, len(items), self.batch_size):
-                self._spool.write(kind, _body(kind, items[start : start + self.batch_size]))
+            size = (
+                min(self.batch_size, MAX_EVIDENCE_ITEMS) if kind == "evidence" else self.batch_size
+            )
+            for start in range(0, len(items), size):
+                self._spool.write(kind, _body(kind, items[start : start + size]))
 
     def _send_spool(self, report: FlushReport) -> None:
         for path in self._spool.pending():

@@ -39,6 +39,9 @@ had spent up to the decision (decoding, perception, proposals, clips, classifica
 pace, a pipeline faster than real time finishes each step before the next frame arrives, so that
 is when the fact would be committed.
 
+Each emitted fact's ``Decision`` carries its keyframes (``workers.evidence``: per view, the crop
+nearest t_act and the whole frame of the deciding step) unless ``keep_evidence`` is off.
+
 No I/O of its own: frames come from the caller, output goes to an injected ``PipelineSink``
 (``workers.sinks``: the embedded store, the backend's ingest API, a list), and the classifier is
 an injected ``ActivityClassifier`` (the ONNX one in process, a Celery task, a fake in tests).
@@ -70,6 +73,7 @@ from workers.clips import (
     sample_positions,
 )
 from workers.detections import Detections
+from workers.evidence import EvidenceImage, keyframes
 from workers.perception import PerceptionStep, StageSeconds
 from workers.proposal import Proposal, ProposalTracker
 from workers.tracking import Track
@@ -116,6 +120,9 @@ class Decision:
     clip_s: float
     classification_s: float
     streaming: bool
+    evidence: tuple[EvidenceImage, ...] = ()
+    """The keyframes of the views classified (``workers.evidence``), when the pipeline keeps
+    evidence."""
 
     @property
     def decided_at(self) -> datetime:
@@ -350,6 +357,8 @@ class SitePipeline:
     on_classified: Callable[[Proposal, ActivityDecision, tuple[str, ...]], None] | None = None
     """Told of every classification (the interval, the fused and per-view decision, the views),
     ``none`` and unemitted ones included: diagnostics."""
+    keep_evidence: bool = True
+    """Give each emitted fact's ``Decision`` its keyframes (two JPEG encodes per view)."""
 
     def __post_init__(self) -> None:
         self.proposals = ProposalTracker(self.site.thresholds.theta_mm)
@@ -359,6 +368,8 @@ class SitePipeline:
         self._emitted: dict[str, deque[str]] = {}
         """Per crane, the ids of its latest facts: a fact is never emitted twice."""
         self._last_time: datetime | None = None
+        self._frames: Mapping[str, NDArray[np.uint8]] = {}
+        """The latest step's frames: a fact's keyframes show its camera's frame as decided."""
 
     def step(
         self, time_: datetime, frames: Mapping[str, NDArray[np.uint8]], *, decode_s: float = 0.0
@@ -377,6 +388,7 @@ class SitePipeline:
         seconds.steps += 1
         seconds.frames += len(frames)
         self._last_time = time_
+        self._frames = frames
 
         mark = time.perf_counter()
         for crane, by_camera in crane_crops(perceived, frames).items():
@@ -523,6 +535,15 @@ class SitePipeline:
         if fact.event_id in recent:
             return None
         recent.append(fact.event_id)
+        evidence: tuple[EvidenceImage, ...] = ()
+        if self.keep_evidence:
+            crops = self.crops.between(proposal.crane, proposal.start, proposal.end)
+            evidence = keyframes(
+                {camera: [(c.time, c.image) for c in crops.get(camera, [])] for camera in cameras},
+                {camera: self._frames[camera] for camera in cameras if camera in self._frames},
+                self._last_time or now,
+                fact.time,
+            )
         record = Decision(
             crane=proposal.crane,
             start=proposal.start,
@@ -535,6 +556,7 @@ class SitePipeline:
             clip_s=clip_s,
             classification_s=classification_s,
             streaming=streaming,
+            evidence=evidence,
         )
         mark = time.perf_counter()
         self.sink.fact(fact, record)

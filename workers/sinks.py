@@ -2,9 +2,11 @@
 
 - ``StoreSink``: the embedded mode (DESIGN.md principle 6) appends straight to the event store
   (facts to the log, positions to the telemetry table). It takes anything with the store's two
-  append methods, so this module imports no store (principle 4: workers import only the domain).
+  append methods, so this module imports no store (principle 4: workers import only the domain);
+  it keeps no keyframes (they live beside the log, ``backend.store.evidence``).
 - ``EmitterSink``: the distributed mode sends to the backend's ingest API through
-  ``workers.emit.Emitter`` (batched, spooled while the backend is away, resent).
+  ``workers.emit.Emitter`` (batched, spooled while the backend is away, resent), each fact's
+  keyframes with it.
 - ``CollectingSink``: keeps everything in memory with each fact's ``Decision``: tests, and
   ``forgetrace sim evaluate``, which folds the facts itself and charges latency from the
   decisions.
@@ -12,11 +14,12 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from backend.domain.events import ActivityObserved, CranePosition, Fact
+from workers.evidence import evidence_json
 from workers.pipeline import Decision
 
 
@@ -34,6 +37,8 @@ class FactEmitter(Protocol):
     def emit_fact(self, fact: Fact) -> None: ...
 
     def emit_position(self, position: CranePosition) -> None: ...
+
+    def emit_evidence(self, item: Mapping[str, Any]) -> None: ...
 
 
 @dataclass
@@ -62,6 +67,8 @@ class EmitterSink:
 
     def fact(self, fact: ActivityObserved, decision: Decision) -> None:
         self.emitter.emit_fact(fact)
+        for image in decision.evidence:
+            self.emitter.emit_evidence(evidence_json(fact.event_id, image))
 
 
 @dataclass

@@ -30,6 +30,7 @@ from backend.api.analytics import analytics_router
 from backend.api.cameras import cameras_router
 from backend.api.commands import commands_router
 from backend.api.contract import allow_every_method, document_shared_answers
+from backend.api.evidence import evidence_router
 from backend.api.exports import exports_router
 from backend.api.headers import SecurityHeaders
 from backend.api.history import history_router
@@ -50,6 +51,7 @@ from backend.metrics import Metrics
 from backend.projector import LiveProjector
 from backend.store.base import EventStore
 from backend.store.errors import SchemaNotReady, StoreUnavailable
+from backend.store.evidence import EvidenceStore, evidence_beside
 from backend.store.tokens import TokenRegistry
 from backend.store.users import UserRegistry
 
@@ -69,6 +71,7 @@ def create_app(
     clock: Callable[[], datetime] | None = None,
     web_app: Path | None = WEB_APP,
     metrics: Metrics | None = None,
+    evidence: EvidenceStore | None = None,
 ) -> FastAPI:
     """The API over ``store``.
 
@@ -77,7 +80,8 @@ def create_app(
     standard limits on the monotonic clock) counts failed logins; tests pass their own clock.
     ``clock`` (default: the system's UTC clock) times operators' commands. ``web_app`` is the
     built frontend served at ``/`` when it holds an ``index.html`` (None: serve no frontend).
-    ``metrics`` (default: a fresh set) is what ``GET /metrics`` shows.
+    ``metrics`` (default: a fresh set) is what ``GET /metrics`` shows. ``evidence`` (default:
+    the one in the store's database, on its engine) keeps the primitives' keyframes.
     """
     projector = LiveProjector(store, site, snapshot_every=snapshot_every)
     metrics = metrics or Metrics()
@@ -140,6 +144,7 @@ def create_app(
     board = CameraBoard([camera.id for camera in site.cameras], _utc_now)
     app.state.cameras = board  # the demo's in-process feed reports here (backend.demo.twin)
     app.include_router(cameras_router(board, tokens))
+    app.include_router(evidence_router(evidence or evidence_beside(store), site, tokens))
     metrics.labelled_gauge(
         "forgetrace_camera_fps", "Frames a second, as ingest last reported.", "camera", board.fps
     )

@@ -11,8 +11,7 @@ report and frame per camera, in memory.
 
 A report's ``last_error`` is redacted once more here, whatever the worker did: a worker built
 from another version, or a plant's own, must not be able to put a camera password on every
-supervisor's screen. A frame is checked to be a JPEG (its start and end markers), not decoded:
-the browser decodes it, and the API has no use for its pixels.
+supervisor's screen. A frame is checked to be a JPEG (``backend.api.ingest.is_jpeg``).
 """
 
 # No ``from __future__ import annotations``: FastAPI reads the endpoints' annotations at run
@@ -22,11 +21,10 @@ from datetime import datetime
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request, Response, status
-from fastapi.exceptions import RequestValidationError
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
 from backend.api.auth import token_with_scope
-from backend.api.ingest import batch_body, read_body
+from backend.api.ingest import batch_body, is_jpeg, parse_body, read_body
 from backend.api.query_types import Instant, JsonInteger
 from backend.api.roles import Permission, require
 from backend.api.schemas import Problem
@@ -47,7 +45,6 @@ MAX_FRAME_BYTES = 2 * 1024 * 1024
 """A 1920 x 1080 JPEG at quality 80 is about 300 KiB; ten times that is no camera frame."""
 MAX_REPORT_BYTES = 256 * 1024
 MAX_REPORTED_CAMERAS = 64
-JPEG_START, JPEG_END = b"\xff\xd8\xff", b"\xff\xd9"
 
 
 class CameraReportIn(BaseModel):
@@ -126,13 +123,7 @@ def cameras_router(board: CameraBoard, tokens: TokenRegistry | None) -> APIRoute
     ) -> CameraReportsAccepted:
         """The latest health of some or all of the site's cameras (all or none is kept)."""
         body = await read_body(request, MAX_REPORT_BYTES)
-        try:
-            reports = CameraReportsIn.model_validate_json(body)
-        except ValidationError as exc:
-            errors = exc.errors(include_url=False)
-            raise RequestValidationError(
-                [{**error, "loc": ("body", *error["loc"])} for error in errors]
-            ) from exc
+        reports = parse_body(CameraReportsIn, body)
         try:
             board.report([_report(item) for item in reports.cameras])
         except UnknownCamera as exc:
@@ -165,7 +156,7 @@ def cameras_router(board: CameraBoard, tokens: TokenRegistry | None) -> APIRoute
                 detail=f"a frame is sent as image/jpeg, not {media or 'no content type'!r}",
             )
         jpeg = await read_body(request, MAX_FRAME_BYTES)
-        if not (jpeg.startswith(JPEG_START) and jpeg.endswith(JPEG_END)):
+        if not is_jpeg(jpeg):
             raise HTTPException(
                 status_code=status.HTTP_422_UNPROCESSABLE_CONTENT,
                 detail="the body is not a JPEG (it lacks the start or end marker)",

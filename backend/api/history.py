@@ -263,6 +263,7 @@ def history_router(store: EventStore, projector: LiveProjector, site: Site) -> A
 def _logged(entry: StoredFact, derived: list[DerivedEvent]) -> LoggedFact:
     return LoggedFact(
         position=entry.position,
+        event_id=entry.fact.event_id,
         fact=entry.fact.to_json(),
         derived=[event.to_json() for event in derived],
     )

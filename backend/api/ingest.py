@@ -30,7 +30,7 @@ from typing import Annotated, Any, TypeVar
 from fastapi import APIRouter, Depends, HTTPException, Request, status
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
-from pydantic import TypeAdapter, ValidationError
+from pydantic import BaseModel, TypeAdapter, ValidationError
 from starlette.concurrency import run_in_threadpool
 
 from backend.api.auth import token_with_scope
@@ -177,6 +177,29 @@ def ingest_router(
         return TelemetryIngested(appended=appended, duplicates=len(positions) - appended)
 
     return router
+
+
+ModelT = TypeVar("ModelT", bound=BaseModel)
+JPEG_START, JPEG_END = b"\xff\xd8\xff", b"\xff\xd9"
+
+
+def is_jpeg(data: bytes) -> bool:
+    """Whether ``data`` has a JPEG's start and end markers (it is not decoded: the browser
+    decodes it, and the API has no use for its pixels)."""
+    return data.startswith(JPEG_START) and data.endswith(JPEG_END)
+
+
+def parse_body(model: type[ModelT], body: bytes) -> ModelT:
+    """``body`` as ``model``, or FastAPI's 422 with each error's ``loc`` under ``body``."""
+    try:
+        return model.model_validate_json(body)
+    except ValidationError as exc:
+        # Only what names the problem: ``input`` may be raw bytes that are not even UTF-8,
+        # which the JSON answer could not carry.
+        errors = exc.errors(include_url=False, include_input=False, include_context=False)
+        raise RequestValidationError(
+            [{**error, "loc": ("body", *error["loc"])} for error in errors]
+        ) from exc
 
 
 async def read_body(request: Request, max_bytes: int) -> bytes:

@@ -54,6 +54,10 @@ class StateView(BaseModel):
 
 class LoggedFact(BaseModel):
     position: int
+    event_id: str = Field(
+        description="The fact's id (its own, or the one derived from its content): what its "
+        "evidence is kept under (`GET /api/events/{event_id}/evidence`)."
+    )
     fact: dict[str, Any] = Field(description="The recorded fact in its interchange JSON form.")
     derived: list[dict[str, Any]] = Field(
         default_factory=list,

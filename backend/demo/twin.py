@@ -31,6 +31,7 @@ from backend.domain.events import ActivityObserved, CranePosition, Fact
 from backend.domain.site import Site
 from backend.store.base import EventStore
 from backend.store.errors import StoreClosed
+from backend.store.evidence import EvidenceStore, Keyframe, evidence_beside
 from sim.mes_feed import mes_facts
 from workers.camera_reports import CameraReporter, CameraUpdate, Delivery
 from workers.pipeline import ActivityClassifier, Decision, SitePipeline
@@ -86,6 +87,8 @@ class ShiftedStoreSink:
 
     store: EventStore
     offset: timedelta
+    evidence: EvidenceStore | None = None
+    """Where each fact's keyframes go (the store's own database, as the API reads them)."""
     facts: int = 0
     positions_stored: int = 0
 
@@ -97,6 +100,13 @@ class ShiftedStoreSink:
     def fact(self, fact: ActivityObserved, decision: Decision) -> None:
         self.store.append([fact.model_copy(update={"time": fact.time + self.offset})])
         self.facts += 1
+        if self.evidence is not None and decision.evidence:
+            self.evidence.put(
+                [
+                    Keyframe(fact.event_id, i.camera, i.kind, i.time + self.offset, i.jpeg)
+                    for i in decision.evidence
+                ]
+            )
 
 
 def board_delivery(board: CameraBoard, offset: timedelta) -> Delivery:
@@ -165,7 +175,7 @@ class TwinFeeder:
         try:
             start = min(source.first_time for source in sources)
             offset = timedelta(milliseconds=round((self.clock() - start).total_seconds() * 1000))
-            sink = ShiftedStoreSink(self.store, offset)
+            sink = ShiftedStoreSink(self.store, offset, evidence_beside(self.store))
             pipeline = SitePipeline(
                 self.site, FrontEnd(self.site, self.estimator), self.classifier, sink
             )

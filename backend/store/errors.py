@@ -104,3 +104,14 @@ class UnknownToken(StoreError):
 
     def __reduce__(self) -> tuple[type[UnknownToken], tuple[str]]:
         return (type(self), (self.name,))
+
+
+class EvidenceConflict(StoreError):
+    """Evidence under a key already taken by other bytes: evidence is written once."""
+
+    def __init__(self, event_id: str, camera: str, kind: str) -> None:
+        super().__init__(
+            f"evidence {kind!r} of camera {camera!r} for event {event_id} is stored already, "
+            "with other content: evidence is never replaced"
+        )
+        self.event_id, self.camera, self.kind = event_id, camera, kind

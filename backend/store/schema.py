@@ -22,6 +22,11 @@ was last seen and when it expires at the latest; ``ended_ms`` and ``ended_why`` 
 a new login from the same browser, or the user being disabled. Both are ordinary state, updated
 in place, and keep their rows: who could sign in, and when, stays on record.
 
+``evidence`` keeps what perception saw when it recognised a primitive: per event id, camera and
+kind (``crop``: the crane's crop the classifier saw, ``frame``: that camera's whole frame) one
+JPEG, with the time it shows. Written once per key and never changed: a resend of the same
+image stores nothing, other bytes under a taken key are refused.
+
 ``SCHEMA_REVISION`` is the Alembic revision this code reads and writes; ``open_store`` refuses
 a database at any other revision (a test checks it is the migrations' head).
 """
@@ -30,7 +35,7 @@ from __future__ import annotations
 
 import sqlalchemy as sa
 
-SCHEMA_REVISION = "0003"
+SCHEMA_REVISION = "0004"
 
 # SQLite makes a column declared exactly INTEGER PRIMARY KEY an alias of the rowid, so the log
 # is stored in position order without a second index; BIGINT would not alias it.
@@ -111,4 +116,16 @@ user_sessions = sa.Table(
     sa.Column("ended_why", sa.String(16), nullable=True),
     # Disabling a user ends all of their sessions: the index finds them without a scan.
     sa.Index("ix_user_sessions_username", "username"),
+)
+
+
+evidence = sa.Table(
+    "evidence",
+    metadata,
+    sa.Column("event_id", sa.String(64), primary_key=True),
+    sa.Column("camera", sa.String(64), primary_key=True),
+    sa.Column("kind", sa.String(8), primary_key=True),
+    sa.Column("time_ms", sa.BigInteger(), nullable=False),
+    sa.Column("jpeg", sa.LargeBinary(), nullable=False),
+    sa.Column("stored_ms", sa.BigInteger(), nullable=False),
 )

@@ -121,6 +121,11 @@ class SqlEventStore(EventStore):
             engine.dispose()
             raise
 
+    @property
+    def engine(self) -> Engine:
+        """The engine, for the tables that live beside the log (``backend.store.evidence``)."""
+        return self._engine
+
     # -- adapter hooks ------------------------------------------------------------------
 
     @abstractmethod

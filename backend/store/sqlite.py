@@ -37,6 +37,17 @@ BEGIN_OPTION = "forgetrace_sqlite_begin"
 """Execution option naming the BEGIN mode for a connection's next transaction."""
 
 
+@contextmanager
+def write_transaction(engine: Engine) -> Iterator[Connection]:
+    """A connection in a write transaction on ``engine``, whatever its dialect (SQLite: BEGIN
+    IMMEDIATE, so a writer waits its turn instead of failing on a lock upgrade)."""
+    with engine.connect() as conn:
+        if engine.dialect.name == "sqlite":
+            conn.execution_options(**{BEGIN_OPTION: "IMMEDIATE"})
+        with conn.begin():
+            yield conn
+
+
 def is_memory(url: URL) -> bool:
     return url.database in (None, "", ":memory:") or url.query.get("mode") == "memory"
 

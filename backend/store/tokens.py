@@ -21,8 +21,8 @@ from __future__ import annotations
 import hashlib
 import re
 import secrets
-from collections.abc import Iterable, Iterator
-from contextlib import contextmanager
+from collections.abc import Iterable
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Literal, TypeAlias, cast
@@ -35,7 +35,7 @@ from backend.store.errors import TokenNameTaken, UnknownToken
 from backend.store.factory import create_engine_for, database_url_from_env
 from backend.store.schema import api_tokens
 from backend.store.sql import Clock, check_schema_revision, translate_errors, utc_now
-from backend.store.sqlite import BEGIN_OPTION
+from backend.store.sqlite import write_transaction
 
 Scope: TypeAlias = Literal["ingest", "export", "metrics"]
 SCOPES: tuple[Scope, ...] = ("ingest", "export", "metrics")
@@ -197,14 +197,8 @@ class TokenRegistry:
     def __exit__(self, *exc_info: object) -> None:
         self.close()
 
-    @contextmanager
-    def _writing(self) -> Iterator[Connection]:
-        """A connection in a write transaction (SQLite: BEGIN IMMEDIATE, so it waits its turn)."""
-        with self._engine.connect() as conn:
-            if self._engine.dialect.name == "sqlite":
-                conn.execution_options(**{BEGIN_OPTION: "IMMEDIATE"})
-            with conn.begin():
-                yield conn
+    def _writing(self) -> AbstractContextManager[Connection]:
+        return write_transaction(self._engine)
 
 
 def open_token_registry(

@@ -39,8 +39,7 @@ from __future__ import annotations
 import hashlib
 import re
 import secrets
-from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from datetime import datetime
 from functools import cached_property
@@ -55,7 +54,7 @@ from backend.store.errors import StoreError
 from backend.store.factory import create_engine_for, database_url_from_env
 from backend.store.schema import ROLE_NAMES, user_sessions, users
 from backend.store.sql import Clock, check_schema_revision, translate_errors, utc_now
-from backend.store.sqlite import BEGIN_OPTION
+from backend.store.sqlite import write_transaction
 
 Role: TypeAlias = Literal["viewer", "operator", "manager", "admin"]
 ROLES: tuple[Role, ...] = ("viewer", "operator", "manager", "admin")
@@ -464,14 +463,8 @@ class UserRegistry:
             idle_until=from_ms(idle_until_ms),
         )
 
-    @contextmanager
-    def _writing(self) -> Iterator[Connection]:
-        """A connection in a write transaction (SQLite: BEGIN IMMEDIATE, so it waits its turn)."""
-        with self._engine.connect() as conn:
-            if self._engine.dialect.name == "sqlite":
-                conn.execution_options(**{BEGIN_OPTION: "IMMEDIATE"})
-            with conn.begin():
-                yield conn
+    def _writing(self) -> AbstractContextManager[Connection]:
+        return write_transaction(self._engine)
 
 
 def open_user_registry(

@@ -18,8 +18,10 @@ from playwright.sync_api import Page, expect
 
 from backend.camera_board import CameraFrame, CameraReport
 from backend.domain.events import ActivityObserved, CranePosition
+from backend.store.evidence import Keyframe, evidence_beside
 from tests.e2e.conftest import Shop, SignIn, at, screenshot
 from workers.camera_reports import annotated_jpeg
+from workers.evidence import keyframes
 from workers.perception import PerceptionStep
 
 
@@ -88,21 +90,25 @@ def test_time_travel_shows_a_past_instant(sign_in: SignIn, shop: Shop) -> None:
     expect(workpiece(page, "WP2")).to_have_attribute("data-state", "Carried")
 
 
-def fail_crane_2(shop: Shop) -> None:
+def fail_crane_2(shop: Shop) -> ActivityObserved:
     """A release seen while crane-2 holds nothing: the FSM's Fail, crane-2 in Error."""
-    shop.store.append(
-        [
-            ActivityObserved(
-                time=at(300), crane="crane-2", activity="release", x=12_000.0, y=12_000.0, z=0.0
-            )
-        ]
+    release = ActivityObserved(
+        time=at(300), crane="crane-2", activity="release", x=12_000.0, y=12_000.0, z=0.0
     )
+    shop.store.append([release])
+    return release
 
 
 def test_an_operator_resolves_an_error_through_the_first_suggestion(
     sign_in: SignIn, shop: Shop
 ) -> None:
-    fail_crane_2(shop)
+    release = fail_crane_2(shop)
+    # what perception would have kept of the release it saw (POST /api/ingest/evidence)
+    crop, frame = np.full((112, 112, 3), 150, np.uint8), np.full((480, 640, 3), 60, np.uint8)
+    seen = keyframes({"c2": [(release.time, crop)]}, {"c2": frame}, at(305), release.time)
+    evidence_beside(shop.store).put(
+        [Keyframe(release.event_id, k.camera, k.kind, k.time, k.jpeg) for k in seen]
+    )
     page = sign_in("operator")
     expect(crane(page, "crane-2")).to_have_attribute("data-state", "Error")
     first = page.request.get("/api/cranes/crane-2/suggestions").json()["suggestions"][0]
@@ -112,6 +118,13 @@ def test_an_operator_resolves_an_error_through_the_first_suggestion(
     card = page.locator("[data-error-crane='crane-2']")
     expect(card).to_be_visible()
     expect(card).to_contain_text(first["summary"])
+    shown = card.locator(f"[data-event='{release.event_id}'] img")
+    expect(shown).to_have_attribute("alt", "what c2 saw")
+    expect(shown).to_be_visible()
+    shown.evaluate("image => image.decode()")  # resolves once loaded; rejects if it cannot be
+    assert shown.evaluate("image => image.naturalWidth") == 112
+    link = card.locator(f"[data-event='{release.event_id}'] a")
+    expect(link).to_have_attribute("href", f"/api/events/{release.event_id}/evidence/c2/frame")
     screenshot(page, "errors")
 
     page.get_by_test_id("apply-crane-2-1").click()
@@ -262,7 +275,8 @@ def test_the_cameras_page_shows_each_cameras_health_and_latest_frame(
     expect(c1).to_have_attribute("data-state", "live")
     expect(c1.locator("[data-field='frame-rate']")).to_have_text("1.00 /s")
     expect(c1.locator("img")).to_be_visible()
-    assert page.evaluate("document.querySelector(\"[data-camera='c1'] img\").naturalWidth") == 640
+    c1.locator("img").evaluate("image => image.decode()")  # resolves once the frame loaded
+    assert c1.locator("img").evaluate("image => image.naturalWidth") == 640
     expect(c2.locator(".camera-state")).to_have_text("● down")
     expect(c2.locator("[data-field='last-error']")).to_have_text("rtsp://*:*@10.0.0.6/s: timed out")
     expect(c3.locator(".camera-state")).to_have_text("● no report")

@@ -88,10 +88,12 @@ CONFIG = SchemathesisConfig.from_dict(
             {
                 # A place must lie on the site's floorplan, a camera must be one of the site's,
                 # a recovery gives both x and y or neither, an opaque cursor must be one this
-                # API issued, a frame must be a JPEG, not any bytes: limits of the site, between
-                # fields, of the server and of a format, which the schema does not state. 422
-                # names the field.
-                "include-path-regex": "^/api/(commands/|ingest/facts$|ingest/cameras|events$)",
+                # API issued, a frame or keyframe must be a JPEG, not any bytes: limits of the
+                # site, between fields, of the server and of a format, which the schema does not
+                # state. 422 names the field.
+                "include-path-regex": (
+                    "^/api/(commands/|ingest/facts$|ingest/cameras|ingest/evidence$|events$)"
+                ),
                 "checks": {
                     "positive_data_acceptance": {
                         "expected-statuses": ["2xx", "401", "403", "404", "409", "422"]

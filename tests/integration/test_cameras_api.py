@@ -218,3 +218,19 @@ def test_metrics_give_each_cameras_frame_rate_and_whether_it_is_up(
     assert 'forgetrace_camera_up{camera="c1"} 1.0' in text
     assert 'forgetrace_camera_up{camera="c2"} 0.0' in text
     assert 'forgetrace_camera_up{camera="c3"} 0.0' in text
+
+
+@pytest.mark.parametrize("body", [b"\x80", b"{", b"[]"], ids=["not-utf-8", "cut-short", "a-list"])
+def test_a_body_that_is_no_report_at_all_is_422_not_a_crash(
+    client: tuple[TestClient, dict[str, str]], body: bytes
+) -> None:
+    http, worker = client
+
+    answer = http.post(
+        "/api/ingest/cameras",
+        content=body,
+        headers={**worker, "Content-Type": "application/json"},
+    )
+
+    assert answer.status_code == 422, answer.text
+    assert answer.json()["detail"][0]["loc"][0] == "body"

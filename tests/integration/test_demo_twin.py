@@ -21,6 +21,7 @@ from backend.domain.events import ActivityObserved, keyed_event_id
 from backend.sites import load_site
 from backend.store import open_store
 from backend.store.base import EventStore
+from backend.store.evidence import evidence_beside
 from backend.store.migrate import upgrade
 from tests.sim_run import SHORT_RUN_S
 from workers.activity import OnnxActivityClassifier
@@ -110,6 +111,23 @@ def test_the_camera_page_gets_each_cameras_frame_and_its_end_moved_to_now(
         frame = board.frame(status.camera)
         assert frame is not None
         assert frame.jpeg.startswith(b"\xff\xd8\xff")
+
+
+def test_each_primitive_keeps_a_crop_and_a_frame_of_every_view_it_was_recognised_in(
+    played: EventStore,
+) -> None:
+    evidence = evidence_beside(played)
+    observed = [f for f in played.read() if isinstance(f, ActivityObserved)]
+    assert observed
+    for fact in observed:
+        entries = evidence.entries(fact.event_id)
+        cameras = {entry.camera for entry in entries}
+        assert cameras, f"{fact.event_id} has no keyframes"
+        assert [(e.camera, e.kind) for e in entries] == [
+            (camera, kind) for camera in sorted(cameras) for kind in ("crop", "frame")
+        ]
+        frame = next(e for e in entries if e.kind == "frame")
+        assert frame.time >= fact.time  # decided after t_act, times moved to now like the fact
 
 
 def test_a_set_stop_event_ends_the_feed_before_the_first_frame(

@@ -16,16 +16,20 @@ from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from backend.api.evidence import MAX_EVIDENCE_ITEMS as API_MAX_EVIDENCE_ITEMS
 from backend.api.ingest import MAX_BATCH_ITEMS as API_MAX_BATCH_ITEMS
 from backend.domain.events import ActivityObserved, CranePosition
 from backend.sites import default_site
 from backend.store import EventStore, open_store
+from backend.store.evidence import evidence_beside
 from backend.store.migrate import upgrade
 from backend.store.tokens import TokenRegistry, open_token_registry
 from tests.support.live_backend import LiveBackend, wait_until
-from workers.emit import MAX_BATCH_ITEMS, Emitter
+from workers.emit import MAX_BATCH_ITEMS, MAX_EVIDENCE_ITEMS, Emitter
+from workers.evidence import evidence_json, keyframes
 
 T0 = datetime(2024, 10, 1, 6, 0, tzinfo=UTC)
 SITE = default_site()
@@ -182,8 +186,33 @@ def test_a_restarted_worker_resends_the_spool_its_predecessor_left(
     assert list(spool.glob("*.json")) == []
 
 
+def test_keyframes_wait_in_the_spool_in_small_batches_and_are_stored_once(
+    backend: LiveBackend, store: EventStore, secret: str, tmp_path: Path
+) -> None:
+    spool = tmp_path / "spool"
+    emitter = make_emitter(backend, secret, spool, batch_size=100)
+    (crop,) = keyframes({"c1": [(T0, np.full((16, 16, 3), 90, np.uint8))]}, {}, T0, T0)
+    for k in range(MAX_EVIDENCE_ITEMS + 4):
+        emitter.emit_evidence(evidence_json(f"ev-{k}", crop))
+        emitter.emit_evidence(evidence_json(f"ev-{k}", crop))  # a resend: stored once
+    emitter.flush()
+
+    assert sorted(p.name.split(".")[1] for p in spool.glob("*.json")) == ["evidence"] * 3
+    backend.start()
+    wait_until(lambda: drained(emitter), "the spool resent")
+
+    evidence = evidence_beside(store)
+    for k in range(MAX_EVIDENCE_ITEMS + 4):
+        stored = evidence.get(f"ev-{k}", "c1", "crop")
+        assert stored is not None
+        assert stored.jpeg == crop.jpeg
+    assert list((spool / "rejected").iterdir()) == []
+    emitter.close()
+
+
 def test_the_emitter_and_the_api_agree_on_the_batch_limit() -> None:
     assert MAX_BATCH_ITEMS == API_MAX_BATCH_ITEMS
+    assert MAX_EVIDENCE_ITEMS <= API_MAX_EVIDENCE_ITEMS
 
 
 def test_the_emitter_imports_only_the_shared_domain() -> None:

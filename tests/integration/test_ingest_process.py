@@ -7,7 +7,8 @@ pipeline produces over the same videos in process (``replay_pipeline``): the sam
 the same ids, and the same telemetry, exactly once.
 
 - The backend is stopped while ingest runs and started again: the batches made meanwhile wait
-  in the spool and go out when it is back; nothing is lost or doubled.
+  in the spool and go out when it is back; nothing is lost or doubled, each fact's keyframes
+  included.
 - SIGTERM stops ingest cleanly at real pace: exit 0, the spool delivered, what was stored is
   what the pipeline had produced up to then. Meanwhile the camera page's board shows every
   camera live, with a frame of its own size.
@@ -30,6 +31,7 @@ import yaml
 from backend.domain.site import Site
 from backend.sites import load_site
 from backend.store import EventStore, open_store
+from backend.store.evidence import evidence_beside
 from backend.store.migrate import upgrade
 from tests.support.live_backend import LiveBackend, serving_with_token, wait_until
 from tests.support.twin_fixtures import (
@@ -154,6 +156,11 @@ def test_the_backend_stopped_mid_run_loses_and_doubles_nothing(
     expected_facts = fact_rows(f for f, _ in uninterrupted.facts)
     assert expected_facts, "the pipeline produced no facts to compare"
     assert fact_rows(store.read()) == expected_facts
+    evidence = evidence_beside(store)
+    for fact, decision in uninterrupted.facts:  # each fact's keyframes came through the spool
+        stored = [(k.camera, k.kind) for k in evidence.entries(fact.event_id)]
+        assert stored == [(i.camera, i.kind) for i in decision.evidence]
+        assert {camera for camera, _ in stored} == set(decision.cameras)
     assert stored_positions(store, site) == position_rows(uninterrupted.telemetry)
     assert not spooled(spool)
     assert not list((spool / "rejected").iterdir())

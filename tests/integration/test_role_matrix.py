@@ -28,6 +28,7 @@ from backend.camera_board import CameraFrame
 from backend.domain.events import CraneFailed, Fact, WorkpieceRegistered
 from backend.sites import default_site
 from backend.store import open_store
+from backend.store.evidence import Keyframe, evidence_beside
 from backend.store.migrate import upgrade
 from backend.store.tokens import open_token_registry
 from backend.store.users import ROLES, open_user_registry
@@ -61,6 +62,10 @@ ROUTES: dict[Endpoint, tuple[int, ...]] = {
     ("POST",   "/api/ingest/cameras/{camera}/frame"): (401, 401, 401, 401, 401, 204, 403),
     ("GET",    "/api/cameras"):          (401,  200,   200,    200,  200,  403,  403),
     ("GET",    "/api/cameras/{camera}/frame"): (401, 200,  200,    200,  200,  403,  403),
+    ("POST",   "/api/ingest/evidence"):  (401,  401,   401,    401,  401,  200,  403),
+    ("GET",    "/api/events/{event_id}/evidence"): (401, 200, 200, 200,  200,  403,  403),
+    ("GET",    "/api/events/{event_id}/evidence/{camera}/{kind}"):
+                                              (401,  200,   200,    200,  200,  403,  403),
     # Commands answer 409 to whoever may send them: SEEDS makes each one refused by the FSM,
     # so the answer does not depend on which caller the matrix tries first.
     ("POST",   "/api/commands/register"):  (401, 403,  409,    409,  409,  403,  403),
@@ -100,6 +105,7 @@ REQUESTS: dict[Endpoint, dict[str, Any]] = {
     ("POST", "/api/ingest/facts"): {"json": {"facts": []}},
     ("POST", "/api/ingest/telemetry"): {"json": {"positions": []}},
     ("POST", "/api/ingest/cameras"): {"json": {"cameras": []}},
+    ("POST", "/api/ingest/evidence"): {"json": {"evidence": []}},
     ("POST", "/api/ingest/cameras/{camera}/frame"): {
         "params": {"time": "2024-10-01T06:00:00Z"},
         "content": JPEG,
@@ -124,6 +130,8 @@ PATHS: dict[Endpoint, str] = {
     ("GET", "/api/cranes/{crane}/trajectory"): "/api/cranes/crane-1/trajectory",
     ("POST", "/api/ingest/cameras/{camera}/frame"): "/api/ingest/cameras/c1/frame",
     ("GET", "/api/cameras/{camera}/frame"): "/api/cameras/c2/frame",
+    ("GET", "/api/events/{event_id}/evidence"): "/api/events/ev-1/evidence",
+    ("GET", "/api/events/{event_id}/evidence/{camera}/{kind}"): "/api/events/ev-1/evidence/c1/crop",
 }
 """The path each route with parameters is called at."""
 
@@ -186,6 +194,7 @@ def apps(database_url: str) -> Iterator[tuple[FastAPI, FastAPI, dict[str, str]]]
         store.append(SEEDS)
         shipped = create_app(store, default_site(), tokens=tokens, users=users)
         shipped.state.cameras.show_frame("c2", CameraFrame(SEEDED_AT, JPEG))  # readers get 200
+        evidence_beside(store).put([Keyframe("ev-1", "c1", "crop", SEEDED_AT, JPEG)])
         # The live stream ends at once here: the matrix reads whole answers.
         shipped.state.live.max_stream_s = 0.0
         probed = create_app(store, default_site(), tokens=tokens, users=users)

@@ -460,12 +460,16 @@ class FakeStore:
 class FakeEmitter:
     facts: list[Fact] = field(default_factory=list)
     positions: list[CranePosition] = field(default_factory=list)
+    evidence: list[dict[str, Any]] = field(default_factory=list)
 
     def emit_fact(self, fact: Fact) -> None:
         self.facts.append(fact)
 
     def emit_position(self, position: CranePosition) -> None:
         self.positions.append(position)
+
+    def emit_evidence(self, item: Mapping[str, Any]) -> None:
+        self.evidence.append(dict(item))
 
 
 def test_the_store_and_emitter_sinks_pass_everything_on() -> None:
@@ -479,3 +483,7 @@ def test_the_store_and_emitter_sinks_pass_everything_on() -> None:
         assert [f.type for f in target.facts] == ["ActivityObserved"]
         assert target.positions == [i.position for i in script]
     assert store.facts == emitter.facts
+    (fact,) = emitter.facts
+    assert emitter.evidence  # the fact's keyframes go with it, keyed by its id
+    assert {item["event_id"] for item in emitter.evidence} == {fact.event_id}
+    assert {item["kind"] for item in emitter.evidence} == {"crop", "frame"}

@@ -23,6 +23,7 @@ export type Utilization = Schemas["Utilization"];
 export type RegisterBody = Schemas["RegisterCommand"];
 export type CameraBoard = Schemas["CameraBoardView"];
 export type CameraHealth = Schemas["CameraHealthView"];
+export type Evidence = Schemas["EvidenceView"];
 
 const ROLE_RANK: Record<Role, number> = { viewer: 0, operator: 1, manager: 2, admin: 3 };
 
@@ -155,6 +156,8 @@ export const api = {
   utilization: (since: string, until: string, by: string): Promise<Utilization> =>
     request("GET", `/api/analytics/utilization${query({ since, until, by })}`),
   cameras: (): Promise<CameraBoard> => request("GET", "/api/cameras"),
+  evidence: (eventId: string): Promise<Evidence> =>
+    request("GET", `/api/events/${encodeURIComponent(eventId)}/evidence`),
   /** The latest frame's URL; `version` (its time) makes the browser fetch a new one. */
   frameUrl: (camera: string, version: string): string =>
     `/api/cameras/${encodeURIComponent(camera)}/frame${query({ v: version })}`,

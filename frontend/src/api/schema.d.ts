@@ -229,6 +229,46 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/events/{event_id}/evidence": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Keyframes
+         * @description The keyframes perception kept for this fact (none for a fact it did not make).
+         */
+        get: operations["keyframes_api_events__event_id__evidence_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/events/{event_id}/evidence/{camera}/{kind}": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Keyframe
+         * @description One keyframe, as a JPEG.
+         */
+        get: operations["keyframe_api_events__event_id__evidence__camera___kind__get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/exports/residences.csv": {
         parameters: {
             query?: never;
@@ -400,6 +440,26 @@ export interface paths {
          * @description The camera's latest frame with the detections drawn, as a JPEG.
          */
         post: operations["show_frame_api_ingest_cameras__camera__frame_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/ingest/evidence": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        get?: never;
+        put?: never;
+        /**
+         * Ingest Evidence
+         * @description Store keyframes, all or nothing, idempotently.
+         */
+        post: operations["ingest_evidence_api_ingest_evidence_post"];
         delete?: never;
         options?: never;
         head?: never;
@@ -1131,6 +1191,31 @@ export interface components {
              */
             next_after: number;
         };
+        /** EvidenceConflictView */
+        EvidenceConflictView: {
+            /** Camera */
+            camera: string;
+            /** Detail */
+            detail: string;
+            /** Event Id */
+            event_id: string;
+            /** Kind */
+            kind: string;
+        };
+        /** EvidenceStored */
+        EvidenceStored: {
+            /** Duplicates */
+            duplicates: number;
+            /** Stored */
+            stored: number;
+        };
+        /** EvidenceView */
+        EvidenceView: {
+            /** Event Id */
+            event_id: string;
+            /** Keyframes */
+            keyframes: components["schemas"]["KeyframeView"][];
+        };
         /**
          * FactsIngested
          * @description What ``POST /api/ingest/facts`` did with a batch (a resent batch appends nothing).
@@ -1229,6 +1314,28 @@ export interface components {
              */
             store: string;
         };
+        /** KeyframeView */
+        KeyframeView: {
+            /** Camera */
+            camera: string;
+            /** Kind */
+            kind: string;
+            /**
+             * Size
+             * @description Bytes of JPEG.
+             */
+            size: number;
+            /**
+             * Time
+             * Format: date-time
+             */
+            time: string;
+            /**
+             * Url
+             * @description Where the image is (GET, image/jpeg).
+             */
+            url: string;
+        };
         /** LoggedFact */
         LoggedFact: {
             /**
@@ -1238,6 +1345,11 @@ export interface components {
             derived?: {
                 [key: string]: unknown;
             }[];
+            /**
+             * Event Id
+             * @description The fact's id (its own, or the one derived from its content): what its evidence is kept under (`GET /api/events/{event_id}/evidence`).
+             */
+            event_id: string;
             /**
              * Fact
              * @description The recorded fact in its interchange JSON form.
@@ -2723,6 +2835,117 @@ export interface operations {
             };
         };
     };
+    keyframes_api_events__event_id__evidence_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                /** @description The fact's id. */
+                event_id: string;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["EvidenceView"];
+                };
+            };
+            /** @description Not signed in (no session cookie or API token, or one that has ended). */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Signed in, but this role or token scope may not do this; or a cookie without its CSRF token. */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Validation Error */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["HTTPValidationError"];
+                };
+            };
+        };
+    };
+    keyframe_api_events__event_id__evidence__camera___kind__get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                /** @description The fact's id. */
+                event_id: string;
+                camera: string;
+                kind: "crop" | "frame";
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description The keyframe. */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "image/jpeg": unknown;
+                };
+            };
+            /** @description Not signed in (no session cookie or API token, or one that has ended). */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Signed in, but this role or token scope may not do this; or a cookie without its CSRF token. */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description No such keyframe. */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description Validation Error */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["HTTPValidationError"];
+                };
+            };
+        };
+    };
     export_residences_csv_api_exports_residences_csv_get: {
         parameters: {
             query?: {
@@ -3289,6 +3512,107 @@ export interface operations {
                 };
             };
             /** @description A malformed report or frame: `detail` says what is wrong. */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content?: never;
+            };
+        };
+    };
+    ingest_evidence_api_ingest_evidence_post: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody: {
+            content: {
+                "application/json": {
+                    /** @description Keyframes of recognised primitives. */
+                    evidence: {
+                        /** Camera */
+                        camera: string;
+                        /** Event Id */
+                        event_id: string;
+                        /**
+                         * Jpeg
+                         * @description The image, JPEG in base64.
+                         */
+                        jpeg: string;
+                        /**
+                         * Kind
+                         * @description `crop`: what the classifier saw; `frame`: all of it.
+                         * @enum {string}
+                         */
+                        kind: "crop" | "frame";
+                        /**
+                         * Time
+                         * Format: date-time
+                         * @description The instant the image shows.
+                         */
+                        time: string;
+                    }[];
+                };
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["EvidenceStored"];
+                };
+            };
+            /** @description The request body is not JSON. */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description No token, an unknown one, or a revoked one. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The token does not grant `ingest`. */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A key taken by other bytes. */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["EvidenceConflictView"];
+                };
+            };
+            /** @description A larger body than a batch may be. */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description A malformed item: `loc` names its index and field. */
             422: {
                 headers: {
                     [name: string]: unknown;

@@ -12,15 +12,16 @@ export const camerasPage: Page = (context: Context, root) => {
   const problem = h("p", { class: "problem", role: "alert" });
   const grid = h("div", { class: "camera-grid", "data-testid": "cameras" });
   root.append(h("h1", {}, "Cameras"), problem, grid);
-  const cards = new Map<string, { card: HTMLElement; state: HTMLElement; image: HTMLImageElement; facts: HTMLElement; shown: string | null }>();
+  const cards = new Map<string, { card: HTMLElement; state: HTMLElement; image: HTMLImageElement; waiting: HTMLElement; facts: HTMLElement; shown: string | null }>();
 
   for (const camera of context.site.cameras) {
     const image = h("img", { alt: `latest frame of ${camera.id}`, width: camera.frame_width_px, height: camera.frame_height_px, hidden: true });
     const facts = h("dl", { class: "camera-facts" });
     const state = h("span", { class: "camera-state" }, "no report");
-    const card = h("section", { class: "camera", "data-camera": camera.id }, h("h2", {}, `${camera.id} · ${camera.role} `, state), image, facts);
+    const waiting = h("p", { class: "hint no-frame" }, "No frame yet.");
+    const card = h("section", { class: "camera", "data-camera": camera.id }, h("h2", {}, `${camera.id} · ${camera.role} `, state), image, waiting, facts);
     grid.append(card);
-    cards.set(camera.id, { card, state, image, facts, shown: null });
+    cards.set(camera.id, { card, state, image, waiting, facts, shown: null });
   }
 
   function show(health: CameraHealth): void {
@@ -43,6 +44,7 @@ export const camerasPage: Page = (context: Context, root) => {
       entry.shown = health.frame_time;
       entry.image.src = api.frameUrl(health.camera, health.frame_time);
       entry.image.hidden = false;
+      entry.waiting.hidden = true;
     }
   }
 

@@ -33,7 +33,7 @@ export const errorsPage: Page = (context: Context, root: HTMLElement) => {
   let refreshing = false;
   let again = false;
 
-  function describeFact(logged: LoggedFact): string {
+  function describeFact(logged: Pick<LoggedFact, "fact" | "derived">): string {
     const fact = logged.fact;
     const parts = [String(fact["type"])];
     for (const key of ["activity", "workpiece", "to", "reason", "by"]) {
@@ -61,7 +61,7 @@ export const errorsPage: Page = (context: Context, root: HTMLElement) => {
             "ul",
             {},
             ...conflict.changes.map((change) =>
-              h("li", {}, describeFact({ position: change.position, fact: change.fact, derived: change.derived })),
+              h("li", {}, describeFact(change)),
             ),
           )
         : null,
@@ -156,7 +156,7 @@ export const errorsPage: Page = (context: Context, root: HTMLElement) => {
       h("p", { class: "why" }, suggestions.error ?? "No reason recorded."),
       h("p", {}, `Holds ${view?.workpiece ?? "nothing"} · last valid position x ${metres(view?.x)}, y ${metres(view?.y)}, height ${metres(view?.z)}`),
       h("h3", {}, "What led there"),
-      h("ol", { class: "facts" }, ...recent.events.slice(-8).map((logged) => h("li", {}, describeFact(logged)))),
+      h("ol", { class: "facts" }, ...(await Promise.all(recent.events.slice(-8).map(async (logged) => h("li", {}, describeFact(logged), await keyframes(logged)))))),
       h("h3", {}, "Suggested corrections"),
       suggestionList(suggestions),
       mayRecover ? manualForm(crane, state) : null,
@@ -166,6 +166,29 @@ export const errorsPage: Page = (context: Context, root: HTMLElement) => {
         : h("p", { class: "hint" }, "None yet."),
     );
     return element;
+  }
+
+  // What perception saw when it recognised a primitive: per camera the crop the classifier
+  // saw, linked to that camera's whole frame. Facts an operator recorded have none.
+  async function keyframes(logged: LoggedFact): Promise<HTMLElement | null> {
+    if (logged.fact["type"] !== "ActivityObserved") return null;
+    const evidence = await api.evidence(logged.event_id);
+    if (evidence.keyframes.length === 0) return null;
+    const frames = new Map(evidence.keyframes.filter((k) => k.kind === "frame").map((k) => [k.camera, k.url]));
+    return h(
+      "div",
+      { class: "keyframes", "data-event": logged.event_id },
+      ...evidence.keyframes
+        .filter((k) => k.kind === "crop")
+        .map((crop) =>
+          h(
+            "a",
+            { href: frames.get(crop.camera) ?? crop.url, target: "_blank", rel: "noopener", title: `${crop.camera} at ${dateTime(crop.time)}: open the whole frame` },
+            h("img", { src: crop.url, alt: `what ${crop.camera} saw`, width: 96, height: 96 }),
+            h("span", {}, crop.camera),
+          ),
+        ),
+    );
   }
 
   function suggestionList(suggestions: Suggestions): HTMLElement {
