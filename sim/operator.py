@@ -14,22 +14,27 @@ crane (the truth's ``cranes.jsonl``) records the correction an operator in the b
 
 The correction is a ``CraneRecovered`` fact at the instant the operator acts (the Fail's time
 plus ``delay_s``), folded like any other, so the Recover events it derives carry that time and
-are scored (and penalised when late) like everything else. Pure: the truth comes in as records.
+are scored (and penalised when late) like everything else. Beside each correction the fold keeps
+what the API's recovery suggestions offered at that instant (``SuggestionCheck``), so the share
+of Errors whose first suggestion is the right one is measured on the twin (issue 6 item 4).
+Pure: the truth comes in as records.
 """
 
 from __future__ import annotations
 
 import bisect
 import heapq
+import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from typing import Any
 
-from backend.domain.events import CraneRecovered, Fact, keyed_event_id
+from backend.domain.events import CranePosition, CraneRecovered, Fact, keyed_event_id
 from backend.domain.fsm import Rejected, ShopState, apply
 from backend.domain.projection import FoldResult, Rejection
 from backend.domain.site import Site
+from backend.domain.suggestions import Recovery, suggest
 from backend.domain.timestamps import parse_time
 
 DEFAULT_DELAY_S = 15.0
@@ -87,11 +92,47 @@ def _timelines(records: Iterable[Mapping[str, Any]], key: str) -> dict[str, _Tim
     return out
 
 
+@dataclass(frozen=True)
+class SuggestionCheck:
+    """What the API would have suggested for one Error, against what the truth says is right."""
+
+    correction: CraneRecovered
+    """The operator's correction, from the truth."""
+    ranked: tuple[Recovery, ...]
+    """The suggestions' corrections, best first (``backend.domain.suggestions.suggest``)."""
+    delta_mm: float
+
+    @property
+    def rank(self) -> int | None:
+        """1 if the first suggestion is right, 2 if the second is, ...; None if none is."""
+        for index, recovery in enumerate(self.ranked, start=1):
+            if agrees(recovery, self.correction, self.delta_mm):
+                return index
+        return None
+
+
+def agrees(recovery: Recovery, correction: CraneRecovered, delta_mm: float) -> bool:
+    """Whether confirming ``recovery`` records what ``correction`` does: the same state and
+    workpiece, and for a put-down the same place within ``delta_mm`` (the grasp radius: the
+    shop cannot tell two places that close apart), or no place on either side."""
+    if recovery.to != correction.to:
+        return False
+    if correction.to == "holding":
+        return recovery.workpiece == correction.workpiece
+    if correction.x is None or correction.y is None:
+        return recovery.x is None
+    if recovery.x is None or recovery.y is None:
+        return False
+    return math.hypot(recovery.x - correction.x, recovery.y - correction.y) <= delta_mm
+
+
 @dataclass
 class CorrectedFold:
     result: FoldResult
     corrections: list[CraneRecovered]
     """The operator's facts, in the order they were folded."""
+    suggestions: list[SuggestionCheck] = field(default_factory=list)
+    """For each correction, what the suggestions offered at that instant."""
 
 
 def correction(
@@ -136,12 +177,14 @@ def corrected_fold(
     site: Site,
     truth: TrueShop,
     delay_s: float = DEFAULT_DELAY_S,
+    telemetry: Sequence[CranePosition] = (),
 ) -> CorrectedFold:
     """Fold ``facts`` (in canonical order) with the operator's corrections (module docstring).
 
     One correction per Error episode: the Fails a crane keeps raising while it waits for the
     operator derive events but schedule nothing more. A correction is folded after every fact
-    of the same instant.
+    of the same instant. Before each, the recovery suggestions are asked for as the API would
+    (the facts folded so far, the crane's ``telemetry`` up to then) and kept beside it.
     """
     if delay_s < 0:
         raise ValueError(f"the operator's delay cannot be negative, got {delay_s}")
@@ -154,20 +197,33 @@ def corrected_fold(
     state = ShopState.initial(site)
     result = FoldResult(state)
     corrections: list[CraneRecovered] = []
+    checks: list[SuggestionCheck] = []
     waiting: set[str] = set()
+    folded: list[Fact] = []
+    tracks: dict[str, list[CranePosition]] = {}
+    for position in sorted(telemetry, key=lambda p: p.time):
+        tracks.setdefault(position.crane, []).append(position)
     while queue:
         instant, _, item = heapq.heappop(queue)
         if isinstance(item, str):
             waiting.discard(item)
             if state.crane(item).status != "Error":
                 continue
-            item = correction(state, item, instant, truth, site)
+            in_error = item
+            item = correction(state, in_error, instant, truth, site)
             corrections.append(item)
+            track = tracks.get(in_error, [])
+            seen = track[: bisect.bisect_right([p.time for p in track], instant)]
+            offered = suggest(state, folded, in_error, site.thresholds, seen)
+            checks.append(
+                SuggestionCheck(item, tuple(s.recovery for s in offered), site.thresholds.delta_mm)
+            )
         try:
             derived = apply(state, item, site)
         except Rejected as exc:
             result.rejections.append(Rejection(item, str(exc)))
             continue
+        folded.append(item)
         result.derived.extend(derived)
         for event in derived:
             crane = event.crane
@@ -175,4 +231,4 @@ def corrected_fold(
                 waiting.add(crane)
                 heapq.heappush(queue, (event.time + delay, sequence, crane))
                 sequence += 1
-    return CorrectedFold(result, corrections)
+    return CorrectedFold(result, corrections, checks)

@@ -21,7 +21,8 @@ by the real FSM (``backend.domain.projection.fold``) and the derived events scor
 - ``corrections``: the twin operator's recoveries (``sim.operator``): each Fail is corrected from
   the truth ``delay_s`` later, as the paper's validation corrected its 34 Fails by hand, so that
   one misclassification costs its own events and not the rest of the run. ``corrections=False``
-  folds the detected facts alone (every Fail then stands until the end).
+  folds the detected facts alone (every Fail then stands until the end). ``suggestions`` says
+  how often the API's first recovery suggestion at that instant was the truth's correction.
 
 Latency: each detected fact's ``recorded`` is its ``Decision.decided_at``: the time of the frame
 whose step decided it plus the wall seconds that step took up to the decision, which is when it
@@ -63,7 +64,7 @@ from backend.domain.projection import canonical_order, fold
 from backend.domain.site import Site, SiteError
 from backend.domain.timestamps import format_time, to_ms
 from sim.mes_feed import FeedError, mes_facts
-from sim.operator import DEFAULT_DELAY_S, TrueShop, corrected_fold
+from sim.operator import DEFAULT_DELAY_S, SuggestionCheck, TrueShop, corrected_fold
 from workers.activity import ActivityDecision, ActivityModelError, OnnxActivityClassifier
 from workers.pipeline import (
     ActivityClassifier,
@@ -112,6 +113,8 @@ class RunEvaluation:
     shop_s: float
     streaming: bool
     corrections: list[CraneRecovered]
+    suggestion_checks: list[SuggestionCheck]
+    """Per correction, whether the API's suggestions offered it, and at which rank."""
     operator_delay_s: float | None
     telemetry: list[CranePosition]
     classifications: list[dict[str, Any]]
@@ -145,6 +148,7 @@ class RunEvaluation:
             "count": len(self.corrections),
             "to_idle": sum(1 for c in self.corrections if c.to == "idle"),
             "to_holding": sum(1 for c in self.corrections if c.to == "holding"),
+            "suggestions": self._suggestion_figures(),
         }
         out["events"] = {
             "detected": dict(sorted(detected.items())),
@@ -154,6 +158,23 @@ class RunEvaluation:
             else None,
         }
         return out
+
+    def _suggestion_figures(self) -> dict[str, Any]:
+        """How often the first (or any of the first three) recovery suggestion was the
+        correction the truth calls for (``sim.operator.SuggestionCheck``)."""
+        ranks = [check.rank for check in self.suggestion_checks]
+        count = len(ranks)
+
+        def share(hits: int) -> float | None:
+            return round(hits / count, 3) if count else None
+
+        return {
+            "checked": count,
+            "first_right": sum(1 for r in ranks if r == 1),
+            "first_right_share": share(sum(1 for r in ranks if r == 1)),
+            "top3_right_share": share(sum(1 for r in ranks if r is not None and r <= 3)),
+            "none_offered": sum(1 for c in self.suggestion_checks if not c.ranked),
+        }
 
     def _breakdown(self) -> dict[str, Any] | None:
         rows = self.latency_rows
@@ -210,6 +231,14 @@ class RunEvaluation:
                 f"Operator corrections ({fixes['delay_s']:g} s after each Fail, from the truth): "
                 f"{fixes['to_idle']} RecoverIdle, {fixes['to_holding']} RecoverHolding"
             )
+            offered = fixes["suggestions"]
+            if offered["checked"]:
+                lines.append(
+                    f"Recovery suggestions: the first was the right correction for "
+                    f"{offered['first_right']} of {offered['checked']} Errors "
+                    f"({100 * offered['first_right_share']:.0f} %; in the first three: "
+                    f"{100 * offered['top3_right_share']:.0f} %)"
+                )
         else:
             lines.append("Operator corrections: none (every Fail stands)")
         if events["fails_per_100_handling"] is not None:
@@ -300,11 +329,12 @@ def evaluate_run(
     facts = canonical_order([*registered, *detected])
     began = time.perf_counter()
     made: list[CraneRecovered] = []
+    checks: list[SuggestionCheck] = []
     if operator is None:
         folded = fold(facts, site)
     else:
-        corrected = corrected_fold(facts, site, operator, operator_delay_s)
-        folded, made = corrected.result, corrected.corrections
+        corrected = corrected_fold(facts, site, operator, operator_delay_s, sink.telemetry)
+        folded, made, checks = corrected.result, corrected.corrections, corrected.suggestions
         facts = canonical_order([*facts, *made])
     fsm_s = (time.perf_counter() - began) / max(1, len(facts))
     tolerances = tuple(tolerances_s)
@@ -326,6 +356,7 @@ def evaluate_run(
         shop_s=shop_s,
         streaming=streaming is not None,
         corrections=made,
+        suggestion_checks=checks,
         operator_delay_s=operator_delay_s if operator is not None else None,
         telemetry=sink.telemetry,
         classifications=classifications,

@@ -181,6 +181,13 @@ def test_streaming_emits_no_fact_twice(
         "count": 0,
         "to_idle": 0,
         "to_holding": 0,
+        "suggestions": {
+            "checked": 0,
+            "first_right": 0,
+            "first_right_share": None,
+            "top3_right_share": None,
+            "none_offered": 0,
+        },
     }
     detected = report["events"]["detected"]
     assert "RecoverIdle" not in detected
@@ -204,6 +211,10 @@ def test_every_error_is_corrected_once_by_the_twin_operator_after_its_delay(
     assert detected.get("RecoverIdle", 0) + detected.get("RecoverHolding", 0) == len(recovered)
     assert {f.by for f in recovered} == {"twin-operator"}
     assert all(f.reason for f in recovered)
+    offered = fixes["suggestions"]  # the API's suggestions were asked at every correction
+    assert offered["checked"] == fixes["count"]
+    assert 0 <= offered["first_right"] <= offered["checked"]
+    assert offered["first_right_share"] == round(offered["first_right"] / offered["checked"], 3)
 
 
 def test_missing_inputs_are_refused_naming_the_file(

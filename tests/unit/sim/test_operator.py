@@ -14,12 +14,14 @@ import pytest
 from backend.domain.events import (
     Activity,
     ActivityObserved,
+    CraneRecovered,
     Fact,
     WorkpieceRegistered,
 )
+from backend.domain.suggestions import Recovery
 from backend.domain.timestamps import format_time
 from backend.sites import default_site
-from sim.operator import TrueShop, corrected_fold
+from sim.operator import TrueShop, agrees, corrected_fold
 
 SITE = default_site()
 START = datetime(2024, 10, 1, 6, 0, tzinfo=UTC)
@@ -134,3 +136,59 @@ def test_a_negative_delay_is_refused() -> None:
     truth = TrueShop([], [])
     with pytest.raises(ValueError, match="delay"):
         corrected_fold(REGISTERED, SITE, truth, delay_s=-1)
+
+
+def release_of_a_grasped_piece(confidence: float) -> list[Fact]:
+    """The crane really grasps WP1 at 10 s; perception calls it a release."""
+    seen = observe(10, "release", *YARD).model_copy(update={"confidence": confidence})
+    return [*REGISTERED, seen]
+
+
+GRASPED = TrueShop(
+    [crane_record(0, None), crane_record(10, "WP1")],
+    [piece_record(0, "placed", *YARD), piece_record(10, "carried", *YARD)],
+)
+
+
+def test_a_sure_release_while_idle_is_first_explained_as_a_missed_grasp_and_that_is_wrong() -> None:
+    (check,) = corrected_fold(release_of_a_grasped_piece(0.95), SITE, GRASPED).suggestions
+
+    assert (check.correction.to, check.correction.workpiece) == ("holding", "WP1")
+    assert check.ranked[0].to == "idle"
+    assert check.rank == 2  # RecoverHolding WP1 comes second
+
+
+def test_a_grasp_placed_beyond_the_radius_is_first_explained_by_the_nearest_workpiece() -> None:
+    # localization put the grasp 1 m from WP1, beyond delta (0.8 m): the FSM fails it
+    seen = ActivityObserved(
+        time=at(10), crane="crane-1", activity="grasp", x=YARD[0] + 1_000, y=YARD[1], z=300,
+        confidence=0.9,
+    )  # fmt: skip
+
+    (check,) = corrected_fold([*REGISTERED, seen], SITE, GRASPED).suggestions
+
+    assert (check.ranked[0].to, check.ranked[0].workpiece) == ("holding", "WP1")
+    assert check.rank == 1
+
+
+@pytest.mark.parametrize(
+    ("recovery", "right"),
+    [
+        (Recovery("holding", "WP1"), True),
+        (Recovery("holding", "WP2"), False),
+        (Recovery("idle", x=40_500.0, y=15_000.0), True),  # within delta of where it rests
+        (Recovery("idle", x=42_000.0, y=15_000.0), False),
+        (Recovery("idle"), False),  # left where it was last carried: not where it rests
+    ],
+)
+def test_a_suggestion_is_right_when_it_records_the_same_correction(
+    recovery: Recovery, right: bool
+) -> None:
+    holding = CraneRecovered(time=at(0), crane="crane-1", to="holding", workpiece="WP1", reason="r")
+    put_down = CraneRecovered(
+        time=at(0), crane="crane-1", to="idle", x=ELSEWHERE[0], y=ELSEWHERE[1], reason="r"
+    )
+
+    correction = holding if recovery.to == "holding" else put_down
+
+    assert agrees(recovery, correction, SITE.thresholds.delta_mm) is right
