@@ -15,7 +15,7 @@ import pytest
 import sqlalchemy as sa
 from sqlalchemy.pool import NullPool
 
-pytest_plugins = ["tests.support.databases"]
+pytest_plugins = ["tests.support.databases", "tests.support.twin_runs"]
 
 PG_URL_VARIABLE = "FORGETRACE_TEST_PG_URL"
 _HOW_TO_START = (

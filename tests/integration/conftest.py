@@ -1,4 +1,5 @@
-"""Fixtures shared by the integration tests that run perception on a generated twin run."""
+"""Fixtures shared by the integration tests that run perception on a generated twin run (the
+run itself, ``short_demo_run``, is ``tests.support.twin_runs``'s: the browser tests use it too)."""
 
 from __future__ import annotations
 
@@ -7,19 +8,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from sim.generate import generate
-from sim.scenario import load_scenario
-from tests.sim_run import SHORT_RUN_S, SHORT_RUN_SEED
 from training.activity_model import ActivityNet, ActivityNetConfig
 from training.activity_train import export_activity_onnx
-
-
-@pytest.fixture(scope="session")
-def short_demo_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A 90 s ``demo`` run as ``forgetrace sim generate`` writes it, calibrated site included."""
-    run = tmp_path_factory.mktemp("twin") / f"demo-{SHORT_RUN_SEED}"
-    generate(load_scenario("demo"), SHORT_RUN_SEED, SHORT_RUN_S, run, workers=1)
-    return run
 
 
 @pytest.fixture(scope="session")
