@@ -219,6 +219,14 @@ export class Floorplan {
   }
 
   /** A workpiece's route (Fig. 11): its residences joined by its carries' trajectories. */
+  /** Marks the place an operator picked (registration); null clears it. */
+  showPick(point: [number, number] | null): void {
+    this.route.replaceChildren();
+    if (!point) return;
+    const [x, y] = point;
+    this.route.append(svg("circle", { class: "pick", cx: x, cy: this.y(y), r: 600, "data-testid": "picked" }));
+  }
+
   showRoute(points: [number, number][]): void {
     this.route.replaceChildren();
     if (points.length < 2) return;

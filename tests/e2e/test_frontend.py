@@ -17,9 +17,9 @@ import pypdf
 from playwright.sync_api import Page, expect
 
 from backend.camera_board import CameraFrame, CameraReport
-from backend.domain.events import ActivityObserved, CranePosition
+from backend.domain.events import ActivityObserved, CranePosition, WorkpieceRegistered
 from backend.store.evidence import Keyframe, evidence_beside
-from tests.e2e.conftest import Shop, SignIn, at, screenshot
+from tests.e2e.conftest import SITE, Shop, SignIn, at, screenshot
 from workers.camera_reports import annotated_jpeg
 from workers.evidence import keyframes
 from workers.perception import PerceptionStep
@@ -203,6 +203,47 @@ def test_a_viewer_sees_no_recover_buttons_and_the_api_refuses(sign_in: SignIn, s
     )
     assert answer.status == 403, answer.text()
     assert page.request.get("/api/exports/utilization.csv").status == 403
+    page.get_by_role("link", name="Live map").click()
+    workpiece(page, "WP1").click()
+    expect(page.get_by_test_id("details")).to_contain_text("Workpiece WP1")
+    expect(page.get_by_test_id("register-mode")).to_have_count(0)
+    expect(page.get_by_test_id("dispatch-submit")).to_have_count(0)
+
+
+def test_an_operator_registers_a_workpiece_by_clicking_its_place_then_dispatches_it(
+    sign_in: SignIn, shop: Shop
+) -> None:
+    page = sign_in("operator")
+    expect(workpiece(page, "WP1")).to_be_visible()
+
+    page.get_by_test_id("register-mode").click()
+    expect(page.get_by_test_id("register-hint")).to_be_visible()
+    box = page.get_by_test_id("floorplan").bounding_box()
+    assert box is not None
+    page.mouse.click(box["x"] + 0.45 * box["width"], box["y"] + 0.6 * box["height"])
+    expect(page.get_by_test_id("picked")).to_be_visible()  # the place is marked on the map
+    page.get_by_test_id("register-id").fill("WP9")
+    screenshot(page, "map-register")
+    page.get_by_test_id("register-submit").click()
+
+    expect(page.get_by_test_id("command-notice")).to_have_text("Registered WP9.")
+    (registered,) = [
+        f for f in shop.store.read() if isinstance(f, WorkpieceRegistered) and f.workpiece == "WP9"
+    ]
+    assert registered.by == "operator"
+    assert 0 < registered.x < SITE.floorplan.width_mm
+    assert 0 < registered.y < SITE.floorplan.depth_mm
+    marker = workpiece(page, "WP9")
+    expect(marker).to_have_attribute("data-x", str(round(registered.x)))
+    expect(marker).to_have_attribute("data-state", "Placed")
+
+    marker.click()
+    page.get_by_test_id("dispatch-submit").click()
+
+    expect(page.get_by_test_id("command-notice")).to_have_text("Dispatched WP9.")
+    expect(marker).to_have_count(0)
+    dispatched = [f for f in shop.store.read() if getattr(f, "workpiece", None) == "WP9"]
+    assert [f.type for f in dispatched] == ["WorkpieceRegistered", "WorkpieceDispatched"]
 
 
 def test_the_other_pages_draw(sign_in: SignIn, shop: Shop) -> None:

@@ -21,6 +21,7 @@ export type WorkpieceHistory = Schemas["WorkpieceHistory"];
 export type Residences = Schemas["Residences"];
 export type Utilization = Schemas["Utilization"];
 export type RegisterBody = Schemas["RegisterCommand"];
+export type DispatchBody = Schemas["DispatchCommand"];
 export type CameraBoard = Schemas["CameraBoardView"];
 export type CameraHealth = Schemas["CameraHealthView"];
 export type Evidence = Schemas["EvidenceView"];
@@ -151,6 +152,8 @@ export const api = {
     request("POST", "/api/commands/recover", body),
   register: (body: RegisterBody): Promise<CommandRecorded> =>
     request("POST", "/api/commands/register", body),
+  dispatch: (body: DispatchBody): Promise<CommandRecorded> =>
+    request("POST", "/api/commands/dispatch", body),
   residences: (since: string, until: string): Promise<Residences> =>
     request("GET", `/api/analytics/residences${query({ since, until })}`),
   utilization: (since: string, until: string, by: string): Promise<Utilization> =>

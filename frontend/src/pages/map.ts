@@ -7,6 +7,7 @@
 import {
   ApiError,
   api,
+  atLeast,
   type CraneView,
   type StateView,
   type WorkpieceHistory,
@@ -51,6 +52,10 @@ export const mapPage: Page = (context: Context, root: HTMLElement, params: URLSe
     { "aria-label": "playback speed", "data-testid": "speed" },
     ...SPEEDS.map((factor) => h("option", { value: factor }, `${factor}×`)),
   );
+  const mayCommand = atLeast(context.me.role, "operator");
+  let registering = false;
+  let seenPosition = 0; // the log position the map shows: what a command is based on
+  const registerButton = h("button", { type: "button", "data-testid": "register-mode", title: "Then click the workpiece's place on the map" }, "+ Register workpiece");
   const playButton = h("button", { type: "button", "data-testid": "play" }, "▶ Play");
   const liveButton = h("button", { type: "button", class: "go-live", "data-testid": "go-live" }, "Back to LIVE");
   const prevButton = h("button", { type: "button", "data-testid": "step-back" }, "◀ Event");
@@ -62,18 +67,30 @@ export const mapPage: Page = (context: Context, root: HTMLElement, params: URLSe
     modeMark,
     instant,
     slider,
-    h("div", { class: "timeline-buttons" }, prevButton, nextButton, atInput, playButton, speed, liveButton),
+    h("div", { class: "timeline-buttons" }, prevButton, nextButton, atInput, playButton, speed, liveButton, ...(mayCommand ? [registerButton] : [])),
   );
   const details = h("section", { class: "details", "data-testid": "details" });
   const craneList = h("tbody", {});
   const pieceList = h("tbody", {});
   const problem = h("p", { class: "problem", role: "alert" });
 
-  const floorplan = new Floorplan(context.site, (picked) => {
-    selection = picked;
-    void showDetails();
-    schedule();
-  });
+  const floorplan = new Floorplan(
+    context.site,
+    (picked) => {
+      selection = picked;
+      void showDetails();
+      schedule();
+    },
+    (x, y) => {
+      if (registering) {
+        registerForm(x, y);
+        return;
+      }
+      selection = null;
+      void showDetails();
+      schedule();
+    },
+  );
   root.append(
     banner,
     h(
@@ -166,6 +183,7 @@ export const mapPage: Page = (context: Context, root: HTMLElement, params: URLSe
   }
 
   function setState(state: StateView): void {
+    seenPosition = state.position;
     model = { cranes: { ...state.cranes }, workpieces: { ...state.workpieces } };
     schedule();
     void showDetails();
@@ -174,6 +192,7 @@ export const mapPage: Page = (context: Context, root: HTMLElement, params: URLSe
   // -- live -----------------------------------------------------------------------------------
 
   function onState(message: StateMessage): void {
+    seenPosition = Math.max(seenPosition, message.position);
     for (const [id, crane] of Object.entries(message.cranes)) {
       const before = model.cranes[id];
       const since = before && before.state === crane.state ? before.since : message.fact.time;
@@ -354,7 +373,8 @@ export const mapPage: Page = (context: Context, root: HTMLElement, params: URLSe
         )
       : h("p", {}, "Not in the shop at this instant.");
     const residences = h("ol", { class: "residences" });
-    details.replaceChildren(h("h2", {}, `Workpiece ${id}`), rows, h("h3", {}, "Where it rested"), residences);
+    const dispatch = mayCommand && mode === "live" && piece?.state === "Placed" ? dispatchForm(id) : null;
+    details.replaceChildren(h("h2", {}, `Workpiece ${id}`), rows, ...(dispatch ? [dispatch] : []), h("h3", {}, "Where it rested"), residences);
     if (historyFor !== id) {
       historyFor = id;
       history = null;
@@ -384,7 +404,98 @@ export const mapPage: Page = (context: Context, root: HTMLElement, params: URLSe
     }
   }
 
+  // -- commands (operators, live only) --------------------------------------------------------
+
+  function commandProblem(error: unknown): string {
+    if (error instanceof ApiError && error.status === 409) {
+      return `Nothing was recorded: ${error.message}. The map shows the state now: decide again.`;
+    }
+    return error instanceof ApiError ? error.message : String(error);
+  }
+
+  function registerForm(x: number, y: number): void {
+    selection = null;
+    floorplan.showPick([x, y]);
+    const id = h("input", { required: true, maxlength: 64, placeholder: "WP42", "aria-label": "workpiece id", "data-testid": "register-id" });
+    const why = h("input", { required: true, maxlength: 500, value: "arrived from the MES", "aria-label": "reason", "data-testid": "register-reason" });
+    const said = h("p", { class: "problem", role: "alert" });
+    const cancel = h("button", { type: "button" }, "Cancel");
+    const form = h(
+      "form",
+      { class: "command", "data-testid": "register-form" },
+      h("p", {}, `A workpiece arriving at x ${metres(x)}, y ${metres(y)} (${regionAt(x, y)})`),
+      h("label", {}, "Id ", id),
+      h("label", {}, "Reason ", why),
+      h("div", {}, h("button", { type: "submit", "data-testid": "register-submit" }, "Register"), cancel),
+      said,
+    );
+    cancel.addEventListener("click", () => { stopRegistering(); });
+    form.addEventListener("submit", (event) => {
+      event.preventDefault();
+      void (async () => {
+        try {
+          await api.register({ workpiece: id.value.trim(), x, y, reason: why.value.trim(), based_on: seenPosition });
+          stopRegistering(`Registered ${id.value.trim()}.`);
+        } catch (error: unknown) {
+          said.textContent = commandProblem(error);
+        }
+      })();
+    });
+    details.replaceChildren(h("h2", {}, "Register a workpiece"), form);
+    id.focus();
+  }
+
+  function stopRegistering(notice?: string): void {
+    registering = false;
+    floorplan.showPick(null);
+    registerButton.classList.remove("active");
+    root.classList.remove("picking");
+    void showDetails().then(() => {
+      if (notice) details.prepend(h("p", { class: "notice", role: "status", "data-testid": "command-notice" }, notice));
+    });
+  }
+
+  function dispatchForm(id: string): HTMLElement {
+    const why = h("input", { required: true, maxlength: 500, value: "shipped", "aria-label": "dispatch reason", "data-testid": "dispatch-reason" });
+    const said = h("p", { class: "problem", role: "alert" });
+    const form = h("form", { class: "command" }, h("label", {}, "Reason ", why), h("button", { type: "submit", "data-testid": "dispatch-submit" }, `Dispatch ${id}`), said);
+    form.addEventListener("submit", (event) => {
+      event.preventDefault();
+      void (async () => {
+        try {
+          await api.dispatch({ workpiece: id, reason: why.value.trim(), based_on: seenPosition });
+          selection = null;
+          await showDetails();
+          details.prepend(h("p", { class: "notice", role: "status", "data-testid": "command-notice" }, `Dispatched ${id}.`));
+        } catch (error: unknown) {
+          said.textContent = commandProblem(error);
+        }
+      })();
+    });
+    return form;
+  }
+
+  function regionAt(x: number, y: number): string {
+    for (const region of context.site.regions) {
+      if (inside(region.polygon, x, y)) return region.name;
+    }
+    return "on the floor";
+  }
+
   // -- wiring ---------------------------------------------------------------------------------
+
+  registerButton.addEventListener("click", () => {
+    if (registering) {
+      stopRegistering();
+      return;
+    }
+    if (mode !== "live") void goLive();
+    registering = true;
+    registerButton.classList.add("active");
+    root.classList.add("picking");
+    selection = null;
+    details.replaceChildren(h("h2", {}, "Register a workpiece"), h("p", { class: "hint", "data-testid": "register-hint" }, "Click its place on the map."));
+  });
 
   slider.addEventListener("change", () => {
     const fraction = Number(slider.value) / 1000;
@@ -429,3 +540,14 @@ export const mapPage: Page = (context: Context, root: HTMLElement, params: URLSe
     feed?.close();
   };
 };
+
+/** Whether (x, y) lies in ``polygon`` (even-odd rule), as the backend's region lookup does. */
+function inside(polygon: number[][], x: number, y: number): boolean {
+  let hit = false;
+  for (let i = 0, j = polygon.length - 1; i < polygon.length; j = i++) {
+    const [xi = 0, yi = 0] = polygon[i] ?? [];
+    const [xj = 0, yj = 0] = polygon[j] ?? [];
+    if (yi > y !== yj > y && x < ((xj - xi) * (y - yi)) / (yj - yi) + xi) hit = !hit;
+  }
+  return hit;
+}
