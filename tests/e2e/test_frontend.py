@@ -17,7 +17,12 @@ import pypdf
 from playwright.sync_api import Page, expect
 
 from backend.camera_board import CameraFrame, CameraReport
-from backend.domain.events import ActivityObserved, CranePosition, WorkpieceRegistered
+from backend.domain.events import (
+    ActivityObserved,
+    CranePosition,
+    CraneRecovered,
+    WorkpieceRegistered,
+)
 from backend.store.evidence import Keyframe, evidence_beside
 from tests.e2e.conftest import SITE, Shop, SignIn, at, screenshot
 from workers.camera_reports import annotated_jpeg
@@ -136,6 +141,38 @@ def test_an_operator_resolves_an_error_through_the_first_suggestion(
     if expected == "Holding":
         held = first["recover"]["workpiece"]
         expect(workpiece(page, held)).to_have_attribute("data-state", "Carried")
+
+
+def test_an_operator_puts_a_held_workpiece_down_where_it_was_seen_picked_on_the_map(
+    sign_in: SignIn, shop: Shop
+) -> None:
+    page = sign_in("operator")
+    answer = page.request.post(
+        "/api/commands/fail",
+        data={"crane": "crane-1", "reason": "the tongs jammed", "based_on": 4},
+        headers={"X-CSRF-Token": csrf(page)},
+    )
+    assert answer.status == 201, answer.text()
+    page.get_by_role("link", name="Errors").click()
+    form = page.get_by_test_id("manual-crane-1")
+    picker = page.get_by_test_id("put-down-map-crane-1")
+    expect(picker).to_be_visible()
+
+    box = picker.bounding_box()
+    assert box is not None
+    page.mouse.click(box["x"] + 0.3 * box["width"], box["y"] + 0.55 * box["height"])
+    expect(form.locator("input[name='x']")).not_to_have_value("")
+    picked_x = float(form.locator("input[name='x']").input_value())
+    picked_y = float(form.locator("input[name='y']").input_value())
+    form.locator("textarea[name='reason']").fill("WP2 lies by the yard column, seen from the cab")
+    form.get_by_role("button", name="Record recovery").click()
+
+    expect(page.get_by_test_id("notice")).to_contain_text("RecoverIdle")
+    (recovered,) = [f for f in shop.store.read() if isinstance(f, CraneRecovered)]
+    assert (recovered.to, recovered.x, recovered.y) == ("idle", picked_x, picked_y)
+    page.get_by_role("link", name="Live map").click()
+    expect(workpiece(page, "WP2")).to_have_attribute("data-state", "Placed")
+    expect(workpiece(page, "WP2")).to_have_attribute("data-x", str(round(picked_x)))
 
 
 def test_a_stale_recovery_is_explained(sign_in: SignIn, shop: Shop) -> None:

@@ -14,6 +14,7 @@ import {
 import type { Context, Page } from "../app";
 import { h } from "../dom";
 import { dateTime, metres, percent } from "../format";
+import { Floorplan } from "../floorplan";
 import { LiveFeed } from "../live";
 
 export const errorsPage: Page = (context: Context, root: HTMLElement) => {
@@ -101,8 +102,26 @@ export const errorsPage: Page = (context: Context, root: HTMLElement) => {
       { name: "workpiece", "aria-label": "workpiece" },
       ...placed.map(([id, piece]) => h("option", { value: id }, `${id} (${piece.region ?? "floor"})`)),
     );
-    const x = h("input", { name: "x", type: "number", step: 100, placeholder: "x mm (optional)" });
-    const y = h("input", { name: "y", type: "number", step: 100, placeholder: "y mm (optional)" });
+    const x = h("input", { name: "x", type: "number", step: "any", placeholder: "x mm (optional)" });
+    const y = h("input", { name: "y", type: "number", step: "any", placeholder: "y mm (optional)" });
+    // The put-down place is picked on the map (or typed): where the operator saw it lying.
+    const picker = new Floorplan(
+      context.site,
+      () => undefined,
+      (px, py) => {
+        x.value = String(px);
+        y.value = String(py);
+        picker.showPick([px, py]);
+      },
+    );
+    picker.element.classList.add("picker");
+    picker.element.dataset["testid"] = `put-down-map-${crane}`;
+    picker.render({ cranes: state.cranes, workpieces: state.workpieces }, new Date(), null);
+    for (const input of [x, y]) {
+      input.addEventListener("change", () => {
+        picker.showPick(x.value !== "" && y.value !== "" ? [Number(x.value), Number(y.value)] : null);
+      });
+    }
     const reason = h("textarea", { name: "reason", required: true, placeholder: "Why (required, recorded with the correction)" });
     const form = h(
       "form",
@@ -110,7 +129,8 @@ export const errorsPage: Page = (context: Context, root: HTMLElement) => {
       h("h3", {}, "Recover by hand"),
       h("label", {}, "To", to),
       h("label", { class: "holding-only" }, "Workpiece", workpiece),
-      h("label", { class: "idle-only" }, "Put-down place", x, y),
+      h("label", { class: "idle-only" }, "Put-down place (click the map, or type it)", x, y),
+      h("div", { class: "idle-only picker-frame" }, picker.element),
       h("label", {}, "Reason", reason),
       h("button", { type: "submit" }, "Record recovery"),
     );
