@@ -174,6 +174,23 @@ class RunEvaluation:
             "first_right_share": share(sum(1 for r in ranks if r == 1)),
             "top3_right_share": share(sum(1 for r in ranks if r is not None and r <= 3)),
             "none_offered": sum(1 for c in self.suggestion_checks if not c.ranked),
+            "checks": [
+                {
+                    "crane": check.correction.crane,
+                    "time": format_time(check.correction.time),
+                    "right": _recovery_json(
+                        check.correction.to,
+                        check.correction.workpiece,
+                        check.correction.x,
+                        check.correction.y,
+                    ),
+                    "offered": [
+                        _recovery_json(r.to, r.workpiece, r.x, r.y) for r in check.ranked[:3]
+                    ],
+                    "rank": check.rank,
+                }
+                for check in self.suggestion_checks
+            ],
         }
 
     def _breakdown(self) -> dict[str, Any] | None:
@@ -264,6 +281,12 @@ class RunEvaluation:
         with (folder / "classifications.jsonl").open("w", encoding="utf-8") as out:
             for record in self.classifications:
                 out.write(json.dumps(record) + "\n")
+
+
+def _recovery_json(
+    to: str, workpiece: str | None, x: float | None, y: float | None
+) -> dict[str, Any]:
+    return {"to": to, "workpiece": workpiece, "x": x, "y": y}
 
 
 def _require(path: Path, what: str) -> Path:

@@ -187,6 +187,7 @@ def test_streaming_emits_no_fact_twice(
             "first_right_share": None,
             "top3_right_share": None,
             "none_offered": 0,
+            "checks": [],
         },
     }
     detected = report["events"]["detected"]
@@ -215,6 +216,9 @@ def test_every_error_is_corrected_once_by_the_twin_operator_after_its_delay(
     assert offered["checked"] == fixes["count"]
     assert 0 <= offered["first_right"] <= offered["checked"]
     assert offered["first_right_share"] == round(offered["first_right"] / offered["checked"], 3)
+    checks = offered["checks"]
+    assert [(c["crane"], c["right"]["to"]) for c in checks] == [(f.crane, f.to) for f in recovered]
+    assert sum(1 for c in checks if c["rank"] == 1) == offered["first_right"]
 
 
 def test_missing_inputs_are_refused_naming_the_file(
