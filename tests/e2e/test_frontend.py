@@ -298,6 +298,24 @@ def test_the_other_pages_draw(sign_in: SignIn, shop: Shop) -> None:
     screenshot(page, "login")
 
 
+def test_the_cranes_page_compares_the_cranes_utilization_shift_by_shift(
+    sign_in: SignIn, shop: Shop
+) -> None:
+    page = sign_in("manager")
+
+    page.get_by_role("link", name="Cranes").click()
+
+    chart = page.get_by_test_id("utilization-trend")
+    expect(chart).to_be_visible()  # the last 24 h by shift: at least three periods
+    expect(chart.locator("polyline")).to_have_count(len(SITE.cranes))
+    crane_1 = chart.locator("polyline[data-crane='crane-1']")
+    points = (crane_1.get_attribute("points") or "").split()
+    periods = page.locator("[data-testid='utilization'] section.usage h2")
+    # one point per period; the sections are the whole range, the chart, and one per period
+    expect(periods).to_have_count(len(points) + 2)
+    expect(chart.locator("title").first).to_contain_text("operations")
+
+
 def test_a_lost_connection_is_shown_and_the_stream_resumes_without_a_gap(
     sign_in: SignIn, shop: Shop
 ) -> None:
