@@ -100,21 +100,23 @@ class SuggestionCheck:
     """The operator's correction, from the truth."""
     ranked: tuple[Recovery, ...]
     """The suggestions' corrections, best first (``backend.domain.suggestions.suggest``)."""
-    delta_mm: float
+    site: Site
 
     @property
     def rank(self) -> int | None:
         """1 if the first suggestion is right, 2 if the second is, ...; None if none is."""
         for index, recovery in enumerate(self.ranked, start=1):
-            if agrees(recovery, self.correction, self.delta_mm):
+            if agrees(recovery, self.correction, self.site):
                 return index
         return None
 
 
-def agrees(recovery: Recovery, correction: CraneRecovered, delta_mm: float) -> bool:
+def agrees(recovery: Recovery, correction: CraneRecovered, site: Site) -> bool:
     """Whether confirming ``recovery`` records what ``correction`` does: the same state and
-    workpiece, and for a put-down the same place within ``delta_mm`` (the grasp radius: the
-    shop cannot tell two places that close apart), or no place on either side."""
+    workpiece; for a put-down, a place no more than delta from the true one (the grasp radius:
+    the shop cannot tell two places that close apart) or in the same furnace, forging station
+    or exit (inside one, where the piece lies is the furnace's business, and the cameras see
+    only its door), or no place on either side."""
     if recovery.to != correction.to:
         return False
     if correction.to == "holding":
@@ -123,7 +125,14 @@ def agrees(recovery: Recovery, correction: CraneRecovered, delta_mm: float) -> b
         return recovery.x is None
     if recovery.x is None or recovery.y is None:
         return False
-    return math.hypot(recovery.x - correction.x, recovery.y - correction.y) <= delta_mm
+    if math.hypot(recovery.x - correction.x, recovery.y - correction.y) <= site.thresholds.delta_mm:
+        return True
+    there = site.region_at(correction.x, correction.y)
+    return (
+        there is not None
+        and there.kind != "yard"
+        and site.region_at(recovery.x, recovery.y) == there
+    )
 
 
 @dataclass
@@ -215,9 +224,7 @@ def corrected_fold(
             track = tracks.get(in_error, [])
             seen = track[: bisect.bisect_right([p.time for p in track], instant)]
             offered = suggest(state, folded, in_error, site.thresholds, seen)
-            checks.append(
-                SuggestionCheck(item, tuple(s.recovery for s in offered), site.thresholds.delta_mm)
-            )
+            checks.append(SuggestionCheck(item, tuple(s.recovery for s in offered), site))
         try:
             derived = apply(state, item, site)
         except Rejected as exc:

@@ -177,7 +177,7 @@ def test_a_grasp_placed_beyond_the_radius_is_first_explained_by_the_nearest_work
         (Recovery("holding", "WP1"), True),
         (Recovery("holding", "WP2"), False),
         (Recovery("idle", x=40_500.0, y=15_000.0), True),  # within delta of where it rests
-        (Recovery("idle", x=42_000.0, y=15_000.0), False),
+        (Recovery("idle", x=42_000.0, y=15_000.0), False),  # 2 m off on the yard floor
         (Recovery("idle"), False),  # left where it was last carried: not where it rests
     ],
 )
@@ -191,4 +191,18 @@ def test_a_suggestion_is_right_when_it_records_the_same_correction(
 
     correction = holding if recovery.to == "holding" else put_down
 
-    assert agrees(recovery, correction, SITE.thresholds.delta_mm) is right
+    assert agrees(recovery, correction, SITE) is right
+
+
+@pytest.mark.parametrize(
+    ("x", "y", "right"), [(6_000.0, 17_500.0, True), (17_000.0, 17_500.0, False)]
+)
+def test_a_put_down_in_the_right_furnace_is_right_wherever_in_it(
+    x: float, y: float, right: bool
+) -> None:
+    # the piece lies deep in furnace-1; the crane let go of it at the door
+    inside = CraneRecovered(
+        time=at(0), crane="crane-1", to="idle", x=6_000.0, y=21_000.0, reason="r"
+    )
+
+    assert agrees(Recovery("idle", x=x, y=y), inside, SITE) is right
