@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import io
+from datetime import UTC, datetime
 from typing import Any
 
 import numpy as np
@@ -196,6 +197,9 @@ def test_a_manager_downloads_every_export(sign_in: SignIn, shop: Shop) -> None:
     page.get_by_role("link", name="Reports").click()
     expect(page.get_by_test_id("download-utilization-csv")).to_be_visible()
     screenshot(page, "reports")
+    # arrived this very second: "To" shows minutes, but an untouched "To" means up to now
+    arrived = datetime.now(UTC).replace(microsecond=0)
+    shop.store.append([WorkpieceRegistered(time=arrived, workpiece="WP7", x=20_000.0, y=8_000.0)])
 
     files: dict[str, bytes] = {}
     for report in ("utilization", "residences"):
@@ -218,6 +222,7 @@ def test_a_manager_downloads_every_export(sign_in: SignIn, shop: Shop) -> None:
     )
     assert "WP1" in residences
     assert "WP1" in files["residences.csv"].decode("utf-8-sig")
+    assert "WP7" in files["residences.csv"].decode("utf-8-sig")
 
 
 def test_a_viewer_sees_no_recover_buttons_and_the_api_refuses(sign_in: SignIn, shop: Shop) -> None:

@@ -6,8 +6,9 @@ One fed backend serves the module's tests, in file order, as the run plays on. W
 is what the twin makes true, not what a test wrote: every workpiece the twin places is on the
 map where it was placed; the workpiece crane-1 takes up (the pipeline recognises that grasp)
 turns Carried and moves with the crane; an earlier instant shows it still placed; an Error made
-on purpose is resolved through its first suggestion; each export of the fed log downloads and
-parses; and the camera page shows each camera with the pipeline's detections drawn.
+on purpose is resolved through its first suggestion, and a viewer is offered no recovery (the
+API refuses one); each export of the fed log downloads and parses; and the camera page shows
+each camera with the pipeline's detections drawn.
 """
 
 from __future__ import annotations
@@ -172,6 +173,33 @@ def test_an_error_made_on_purpose_is_resolved_through_its_first_suggestion(
         expect(page.get_by_test_id("notice")).to_contain_text("recorded")
         page.get_by_role("link", name="Live map").click()
         expect(crane_2).not_to_have_attribute("data-state", "Error")
+
+
+def test_a_viewer_is_shown_no_recovery_and_the_api_refuses_one(
+    browser: Browser, twin_shop: Shop
+) -> None:
+    with signed_in(browser, twin_shop, "operator") as page:  # an Error for the viewer to see
+        csrf = page.request.get("/api/session").json()["csrf_token"]
+        based_on = page.request.get("/api/state").json()["position"]
+        failed = page.request.post(
+            "/api/commands/fail",
+            data={"crane": "crane-2", "reason": "for the viewer's check", "based_on": based_on},
+            headers={"X-CSRF-Token": csrf},
+        )
+        assert failed.status == 201, failed.text()
+    with signed_in(browser, twin_shop, "viewer") as page:
+        page.get_by_role("link", name="Errors").click()
+        card = page.locator("[data-error-crane='crane-2']")
+        expect(card.locator("ol.suggestions > li").first).to_be_visible()
+        expect(page.get_by_role("button", name="Apply")).to_have_count(0)
+        expect(page.get_by_role("button", name="Record recovery")).to_have_count(0)
+
+        refused = page.request.post(
+            "/api/commands/recover",
+            data={"crane": "crane-2", "to": "idle", "reason": "not mine", "based_on": based_on},
+            headers={"X-CSRF-Token": page.request.get("/api/session").json()["csrf_token"]},
+        )
+        assert refused.status == 403, refused.text()
 
 
 def test_every_export_of_the_fed_log_downloads_and_parses(

@@ -154,9 +154,9 @@ export const api = {
     request("POST", "/api/commands/register", body),
   dispatch: (body: DispatchBody): Promise<CommandRecorded> =>
     request("POST", "/api/commands/dispatch", body),
-  residences: (since: string, until: string): Promise<Residences> =>
+  residences: (since: string, until: string | null): Promise<Residences> =>
     request("GET", `/api/analytics/residences${query({ since, until })}`),
-  utilization: (since: string, until: string, by: string): Promise<Utilization> =>
+  utilization: (since: string, until: string | null, by: string): Promise<Utilization> =>
     request("GET", `/api/analytics/utilization${query({ since, until, by })}`),
   cameras: (): Promise<CameraBoard> => request("GET", "/api/cameras"),
   evidence: (eventId: string): Promise<Evidence> =>

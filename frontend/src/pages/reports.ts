@@ -4,6 +4,7 @@ import { query } from "../api/client";
 import type { Page } from "../app";
 import { h } from "../dom";
 import { localInput } from "../format";
+import { chosenUntil, untilInput } from "./range";
 
 const REPORTS = [
   { id: "utilization", title: "Crane utilization", about: "Operations, time holding, moving, idle and in Error per crane and period." },
@@ -15,7 +16,7 @@ export const reportsPage: Page = (_context, root) => {
   const until = new Date();
   const since = new Date(until.getTime() - 24 * 3_600_000);
   const from = h("input", { type: "datetime-local", value: localInput(since), "aria-label": "from", "data-testid": "from" });
-  const to = h("input", { type: "datetime-local", value: localInput(until), "aria-label": "to", "data-testid": "to" });
+  const to = untilInput(until, { "data-testid": "to" });
   const by = h(
     "select",
     { "aria-label": "periods", "data-testid": "by" },
@@ -46,7 +47,7 @@ export const reportsPage: Page = (_context, root) => {
   function draw(): void {
     const range = {
       since: from.value ? new Date(from.value).toISOString() : null,
-      until: to.value ? new Date(to.value).toISOString() : null,
+      until: chosenUntil(to),
     };
     cards.replaceChildren(
       ...REPORTS.map((report) =>
