@@ -103,6 +103,19 @@ def signed_in(browser: Browser, shop: Shop, role: str) -> Iterator[Page]:
     assert not console.errors, "\n".join(console.errors)
 
 
+def fail_on_purpose(page: Page, crane: str, reason: str) -> int:
+    """An operator's ``POST /api/commands/fail`` on the state as it is; the position it used."""
+    csrf = page.request.get("/api/session").json()["csrf_token"]
+    based_on: int = page.request.get("/api/state").json()["position"]
+    answer = page.request.post(
+        "/api/commands/fail",
+        data={"crane": crane, "reason": reason, "based_on": based_on},
+        headers={"X-CSRF-Token": csrf},
+    )
+    assert answer.status == 201, answer.text()
+    return based_on
+
+
 def test_the_map_shows_every_workpiece_the_twin_placed_and_the_carried_one_moves(
     browser: Browser, twin_shop: Shop, placed: list[WorkpieceRegistered]
 ) -> None:
@@ -154,14 +167,7 @@ def test_an_error_made_on_purpose_is_resolved_through_its_first_suggestion(
     browser: Browser, twin_shop: Shop
 ) -> None:
     with signed_in(browser, twin_shop, "operator") as page:
-        csrf = page.request.get("/api/session").json()["csrf_token"]
-        based_on = page.request.get("/api/state").json()["position"]
-        answer = page.request.post(
-            "/api/commands/fail",
-            data={"crane": "crane-2", "reason": "a test of the Error queue", "based_on": based_on},
-            headers={"X-CSRF-Token": csrf},
-        )
-        assert answer.status == 201, answer.text()
+        fail_on_purpose(page, "crane-2", "a test of the Error queue")
         crane_2 = page.locator("svg [data-crane='crane-2']")
         first = page.request.get("/api/cranes/crane-2/suggestions").json()["suggestions"][0]
 
@@ -179,14 +185,7 @@ def test_a_viewer_is_shown_no_recovery_and_the_api_refuses_one(
     browser: Browser, twin_shop: Shop
 ) -> None:
     with signed_in(browser, twin_shop, "operator") as page:  # an Error for the viewer to see
-        csrf = page.request.get("/api/session").json()["csrf_token"]
-        based_on = page.request.get("/api/state").json()["position"]
-        failed = page.request.post(
-            "/api/commands/fail",
-            data={"crane": "crane-2", "reason": "for the viewer's check", "based_on": based_on},
-            headers={"X-CSRF-Token": csrf},
-        )
-        assert failed.status == 201, failed.text()
+        based_on = fail_on_purpose(page, "crane-2", "for the viewer's check")
     with signed_in(browser, twin_shop, "viewer") as page:
         page.get_by_role("link", name="Errors").click()
         card = page.locator("[data-error-crane='crane-2']")
