@@ -19,8 +19,8 @@ from datetime import datetime, timedelta
 from typing import Literal, TypeAlias
 
 CameraStateName: TypeAlias = Literal["connecting", "live", "stale", "down"]
-CAMERA_STATES: tuple[CameraStateName, ...] = ("connecting", "live", "stale", "down")
-"""``workers.sources.CameraState``'s values: what a worker may report."""
+"""``workers.sources.CameraState``'s values: what a worker may report (a test keeps them equal;
+the backend does not import the workers)."""
 STALE_AFTER_S = 15.0
 """Ingest reports every few seconds; three missed reports and then some means it is gone."""
 

@@ -212,6 +212,7 @@ def corrected_fold(
     tracks: dict[str, list[CranePosition]] = {}
     for position in sorted(telemetry, key=lambda p: p.time):
         tracks.setdefault(position.crane, []).append(position)
+    track_times = {crane: [p.time for p in track] for crane, track in tracks.items()}
     while queue:
         instant, _, item = heapq.heappop(queue)
         if isinstance(item, str):
@@ -222,7 +223,7 @@ def corrected_fold(
             item = correction(state, in_error, instant, truth, site)
             corrections.append(item)
             track = tracks.get(in_error, [])
-            seen = track[: bisect.bisect_right([p.time for p in track], instant)]
+            seen = track[: bisect.bisect_right(track_times.get(in_error, []), instant)]
             offered = suggest(state, folded, in_error, site.thresholds, seen)
             checks.append(SuggestionCheck(item, tuple(s.recovery for s in offered), site))
         try:

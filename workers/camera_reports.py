@@ -30,15 +30,15 @@ from numpy.typing import NDArray
 
 from workers.detections import CRANE
 from workers.emit import BackendUnreachable, Transport, urllib_transport
+from workers.evidence import FRAME_QUALITY, jpeg
 from workers.perception import PerceptionStep
 from workers.sources import CameraHealth, redact_url
 
 log = logging.getLogger(__name__)
 
-JPEG_QUALITY = 80
-CRANE_BGR = (0, 140, 255)
-DOOR_BGR = (255, 200, 0)
-KEYPOINT_BGR = (60, 230, 60)
+CRANE_RGB = (255, 140, 0)
+DOOR_RGB = (0, 200, 255)
+KEYPOINT_RGB = (60, 230, 60)
 KEYPOINT_MIN_CONF = 0.5
 
 
@@ -55,11 +55,11 @@ Delivery = Callable[[CameraUpdate], None]
 
 
 def annotated_jpeg(
-    image: NDArray[np.uint8], step: PerceptionStep, camera: str, quality: int = JPEG_QUALITY
+    image: NDArray[np.uint8], step: PerceptionStep, camera: str, quality: int = FRAME_QUALITY
 ) -> bytes:
     """``image`` (RGB) as a JPEG with ``camera``'s confirmed tracks of ``step`` drawn: boxes,
     keypoints, and the crane each crane track was taken for (``?`` when none)."""
-    out = np.ascontiguousarray(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    out = np.array(image, dtype=np.uint8)  # a copy: the frame itself is the pipeline's
     named: dict[int, str] = {}
     if step.assignment is not None:
         for crane, observations in step.assignment.observations.items():
@@ -70,7 +70,7 @@ def annotated_jpeg(
         if not track.confirmed or track.frames_since_update > 0:
             continue
         is_crane = track.class_id == CRANE
-        colour = CRANE_BGR if is_crane else DOOR_BGR
+        colour = CRANE_RGB if is_crane else DOOR_RGB
         x0, y0, x1, y1 = (round(float(v)) for v in track.box_xyxy)
         cv2.rectangle(out, (x0, y0), (x1, y1), colour, 2, cv2.LINE_AA)
         label = named.get(track.track_id, "?") if is_crane else "door"
@@ -81,15 +81,12 @@ def annotated_jpeg(
         for x, y, conf in track.keypoints:
             if conf >= KEYPOINT_MIN_CONF:
                 cv2.circle(
-                    out, (round(float(x)), round(float(y))), 3, KEYPOINT_BGR, -1, cv2.LINE_AA
+                    out, (round(float(x)), round(float(y))), 3, KEYPOINT_RGB, -1, cv2.LINE_AA
                 )
-    ok, data = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, quality])
-    if not ok:  # pragma: no cover - OpenCV encodes any uint8 image
-        raise RuntimeError(f"camera {camera}: the frame could not be encoded as JPEG")
-    return bytes(data.tobytes())
+    return jpeg(out, quality)
 
 
-def health_json(health: CameraHealth) -> dict[str, object]:
+def report_json(health: CameraHealth) -> dict[str, object]:
     """The ``/api/ingest/cameras`` form of one camera's health."""
     return {
         "camera": health.camera_id,
@@ -129,12 +126,12 @@ def http_delivery(
 
     def deliver(update: CameraUpdate) -> None:
         if update.health:
-            body = json.dumps({"cameras": [health_json(h) for h in update.health]})
+            body = json.dumps({"cameras": [report_json(h) for h in update.health]})
             post(f"{base}/api/ingest/cameras", body.encode(), "application/json")
-        for camera, (taken, jpeg) in update.frames.items():
+        for camera, (taken, image) in update.frames.items():
             query = urllib.parse.urlencode({"time": taken.isoformat()})
             path = urllib.parse.quote(camera, safe="")
-            post(f"{base}/api/ingest/cameras/{path}/frame?{query}", jpeg, "image/jpeg")
+            post(f"{base}/api/ingest/cameras/{path}/frame?{query}", image, "image/jpeg")
 
     return deliver
 

@@ -17,6 +17,7 @@ supervisor's screen. A frame is checked to be a JPEG (``backend.api.ingest.is_jp
 # No ``from __future__ import annotations``: FastAPI reads the endpoints' annotations at run
 # time, and the token dependency is a local of ``cameras_router``.
 
+from dataclasses import asdict, fields
 from datetime import datetime
 from typing import Annotated, Any
 
@@ -216,18 +217,17 @@ def _report(item: CameraReportIn) -> CameraReport:
 
 
 def _view(status_: CameraStatus) -> CameraHealthView:
+    """The last report's fields (none without one), with the state as judged by its age."""
     report = status_.report
+    reported = asdict(report) if report is not None else dict.fromkeys(_REPORTED, None)
     return CameraHealthView(
-        camera=status_.camera,
-        state=status_.state,
-        fps=None if report is None else report.fps,
-        frames_received=None if report is None else report.frames_received,
-        last_frame_time=None if report is None else report.last_frame_time,
-        reconnects=None if report is None else report.reconnects,
-        last_error=None if report is None else report.last_error,
+        **{**reported, "state": status_.state, "camera": status_.camera},
         reported_at=status_.reported_at,
         frame_time=status_.frame_time,
     )
+
+
+_REPORTED = tuple(f.name for f in fields(CameraReport))
 
 
 def _unknown(camera: str, code: int) -> HTTPException:

@@ -18,6 +18,7 @@ import base64
 import binascii
 from datetime import datetime
 from typing import Annotated
+from urllib.parse import quote
 
 from fastapi import APIRouter, Depends, HTTPException, Path, Request, Response, status
 from fastapi.exceptions import RequestValidationError
@@ -180,7 +181,8 @@ def evidence_router(evidence: EvidenceStore, site: Site, tokens: TokenRegistry |
                     kind=entry.kind,
                     time=entry.time,
                     size=entry.size,
-                    url=f"/api/events/{event_id}/evidence/{entry.camera}/{entry.kind}",
+                    url=f"/api/events/{quote(event_id, safe='')}/evidence/"
+                    f"{quote(entry.camera, safe='')}/{entry.kind}",
                 )
                 for entry in evidence.entries(event_id)
             ],

@@ -62,6 +62,7 @@ from backend.domain.metrics import (
 )
 from backend.domain.projection import canonical_order, fold
 from backend.domain.site import Site, SiteError
+from backend.domain.suggestions import Recovery
 from backend.domain.timestamps import format_time, to_ms
 from sim.mes_feed import FeedError, mes_facts
 from sim.operator import DEFAULT_DELAY_S, SuggestionCheck, TrueShop, corrected_fold
@@ -178,15 +179,8 @@ class RunEvaluation:
                 {
                     "crane": check.correction.crane,
                     "time": format_time(check.correction.time),
-                    "right": _recovery_json(
-                        check.correction.to,
-                        check.correction.workpiece,
-                        check.correction.x,
-                        check.correction.y,
-                    ),
-                    "offered": [
-                        _recovery_json(r.to, r.workpiece, r.x, r.y) for r in check.ranked[:3]
-                    ],
+                    "right": _recovery_json(check.correction),
+                    "offered": [_recovery_json(r) for r in check.ranked[:3]],
                     "rank": check.rank,
                 }
                 for check in self.suggestion_checks
@@ -283,10 +277,13 @@ class RunEvaluation:
                 out.write(json.dumps(record) + "\n")
 
 
-def _recovery_json(
-    to: str, workpiece: str | None, x: float | None, y: float | None
-) -> dict[str, Any]:
-    return {"to": to, "workpiece": workpiece, "x": x, "y": y}
+def _recovery_json(recovery: Recovery | CraneRecovered) -> dict[str, Any]:
+    return {
+        "to": recovery.to,
+        "workpiece": recovery.workpiece,
+        "x": recovery.x,
+        "y": recovery.y,
+    }
 
 
 def _require(path: Path, what: str) -> Path:

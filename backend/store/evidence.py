@@ -35,7 +35,6 @@ from backend.store.sql import (
 from backend.store.sqlite import write_transaction
 
 EvidenceKind: TypeAlias = Literal["crop", "frame"]
-EVIDENCE_KINDS: tuple[EvidenceKind, ...] = ("crop", "frame")
 
 
 @dataclass(frozen=True, slots=True)

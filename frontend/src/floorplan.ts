@@ -25,7 +25,7 @@ export class Floorplan {
   constructor(
     private readonly site: SiteView,
     private readonly onSelect: (selection: Selection) => void,
-    private readonly onFloorClick?: (x: number, y: number) => void,
+    private readonly onFloorClick?: (x: number, y: number, region: string | null) => void,
   ) {
     const { width_mm: width, depth_mm: depth } = site.floorplan;
     this.depth = depth;
@@ -43,10 +43,12 @@ export class Floorplan {
     this.dynamic = svg("g", { class: "dynamic" });
     this.element.append(this.route, this.dynamic);
     this.element.addEventListener("click", (event) => {
-      if (event.target === this.element || (event.target as Element).closest(".region")) {
+      const region = (event.target as Element).closest<SVGElement>(".region");
+      if (event.target === this.element || region) {
         if (this.onFloorClick) {
           const point = this.toFloor(event);
-          if (point) this.onFloorClick(point[0], point[1]);
+          // The region hit is the topmost: a furnace drawn over the yard wins, as in the backend.
+          if (point) this.onFloorClick(point[0], point[1], region?.dataset["region"] ?? null);
         } else {
           this.onSelect(null);
         }

@@ -260,10 +260,10 @@ def test_an_operator_registers_a_workpiece_by_clicking_its_place_then_dispatches
 
     page.get_by_test_id("register-mode").click()
     expect(page.get_by_test_id("register-hint")).to_be_visible()
-    box = page.get_by_test_id("floorplan").bounding_box()
-    assert box is not None
-    page.mouse.click(box["x"] + 0.45 * box["width"], box["y"] + 0.6 * box["height"])
+    # inside furnace-2, which the yard's polygon also covers: the form names the furnace
+    page.locator("svg [data-region='furnace-2']").click()
     expect(page.get_by_test_id("picked")).to_be_visible()  # the place is marked on the map
+    expect(page.get_by_test_id("register-form")).to_contain_text("(furnace-2)")
     page.get_by_test_id("register-id").fill("WP9")
     screenshot(page, "map-register")
     page.get_by_test_id("register-submit").click()
@@ -278,6 +278,7 @@ def test_an_operator_registers_a_workpiece_by_clicking_its_place_then_dispatches
     marker = workpiece(page, "WP9")
     expect(marker).to_have_attribute("data-x", str(round(registered.x)))
     expect(marker).to_have_attribute("data-state", "Placed")
+    expect(page.locator("[data-workpiece-row='WP9']")).to_contain_text("furnace-2")
 
     marker.click()
     page.get_by_test_id("dispatch-submit").click()

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import threading
 from datetime import UTC, datetime
+from typing import get_args
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from workers.camera_reports import CameraReporter, CameraUpdate, annotated_jpeg, health_json
+from backend.camera_board import CameraStateName
+from workers.camera_reports import CameraReporter, CameraUpdate, annotated_jpeg, report_json
 from workers.detections import CRANE
 from workers.localization import Observation, StepAssignment
 from workers.perception import PerceptionStep
@@ -77,7 +79,7 @@ def test_an_unconfirmed_track_is_not_drawn() -> None:
 
 
 def test_health_is_sent_with_credentials_redacted() -> None:
-    sent = health_json(health(error="open rtsp://admin:hunter2@10.0.0.5/s failed"))
+    sent = report_json(health(error="open rtsp://admin:hunter2@10.0.0.5/s failed"))
 
     assert "hunter2" not in str(sent)
     assert sent["state"] == "live"
@@ -137,3 +139,7 @@ def test_a_blocked_delivery_keeps_only_the_newest_report_waiting() -> None:
     reporter.stop()
 
     assert [u.health[0].camera_id for u in delivered] == ["c1", "c3"]
+
+
+def test_the_backend_takes_every_state_a_worker_reports() -> None:
+    assert set(get_args(CameraStateName)) == {state.value for state in CameraState}

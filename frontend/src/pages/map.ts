@@ -81,9 +81,9 @@ export const mapPage: Page = (context: Context, root: HTMLElement, params: URLSe
       void showDetails();
       schedule();
     },
-    (x, y) => {
+    (x, y, region) => {
       if (registering) {
-        registerForm(x, y);
+        registerForm(x, y, region);
         return;
       }
       selection = null;
@@ -413,7 +413,7 @@ export const mapPage: Page = (context: Context, root: HTMLElement, params: URLSe
     return error instanceof ApiError ? error.message : String(error);
   }
 
-  function registerForm(x: number, y: number): void {
+  function registerForm(x: number, y: number, region: string | null): void {
     selection = null;
     floorplan.showPick([x, y]);
     const id = h("input", { required: true, maxlength: 64, placeholder: "WP42", "aria-label": "workpiece id", "data-testid": "register-id" });
@@ -423,7 +423,7 @@ export const mapPage: Page = (context: Context, root: HTMLElement, params: URLSe
     const form = h(
       "form",
       { class: "command", "data-testid": "register-form" },
-      h("p", {}, `A workpiece arriving at x ${metres(x)}, y ${metres(y)} (${regionAt(x, y)})`),
+      h("p", {}, `A workpiece arriving at x ${metres(x)}, y ${metres(y)} (${region ?? "on the floor"})`),
       h("label", {}, "Id ", id),
       h("label", {}, "Reason ", why),
       h("div", {}, h("button", { type: "submit", "data-testid": "register-submit" }, "Register"), cancel),
@@ -473,13 +473,6 @@ export const mapPage: Page = (context: Context, root: HTMLElement, params: URLSe
       })();
     });
     return form;
-  }
-
-  function regionAt(x: number, y: number): string {
-    for (const region of context.site.regions) {
-      if (inside(region.polygon, x, y)) return region.name;
-    }
-    return "on the floor";
   }
 
   // -- wiring ---------------------------------------------------------------------------------
@@ -540,14 +533,3 @@ export const mapPage: Page = (context: Context, root: HTMLElement, params: URLSe
     feed?.close();
   };
 };
-
-/** Whether (x, y) lies in ``polygon`` (even-odd rule), as the backend's region lookup does. */
-function inside(polygon: number[][], x: number, y: number): boolean {
-  let hit = false;
-  for (let i = 0, j = polygon.length - 1; i < polygon.length; j = i++) {
-    const [xi = 0, yi = 0] = polygon[i] ?? [];
-    const [xj = 0, yj = 0] = polygon[j] ?? [];
-    if (yi > y !== yj > y && x < ((xj - xi) * (y - yi)) / (yj - yi) + xi) hit = !hit;
-  }
-  return hit;
-}
