@@ -358,7 +358,9 @@ class AssociationSettings:
     single_view_cost_mm: float = 1000.0
     """What a crane seen by views of one role costs (its disagreement is unknown)."""
     unassigned_cost_mm: float = 3000.0
-    """What leaving a crane track unexplained costs (a false detection, or another object)."""
+    """What leaving a crane track unexplained costs (a false detection, or another object),
+    times its detection's score: the pose model's false cranes are mostly weak ones, so a weak
+    track that only fits a crane by a long jump is left out rather than believed."""
     rebinding_cost_mm: float = 500.0
     """What moving a track off the crane it was bound to costs (identities are sticky)."""
     motion_cost_mm: float = 1000.0
@@ -367,9 +369,11 @@ class AssociationSettings:
     sighting, little after a long absence or from a one-view guess."""
     motion_noise_mm: float = 500.0
     """How far a multi-view position may be off, for the motion cost."""
-    pixel_noise_px: float | None = 2.0
+    pixel_noise_px: float | None = 3.0
     """A keypoint's typical error: with it, a one-view position's noise is worked out from its
-    view's geometry (``CraneLocalizer._spread``); None: the fixed noises below."""
+    view's geometry (``CraneLocalizer._spreads``); None: the fixed noises below. (The shipped
+    pose model's arm-tip midpoint is within 2-4 px of the annotation in two cases of three on
+    the held-out days; 2 px, its median, made a far view too sure of itself to be outweighed.)"""
     travel_height_noise_mm: float = 1000.0
     """How far the gripper may be from the site's travel height while the crane works."""
     held_height_noise_mm: float = 3000.0
@@ -390,7 +394,14 @@ class AssociationSettings:
     length: before a crane is first seen, the k-th of n cranes on a rail is expected near
     x = length * (k + 1/2) / n."""
     height_tolerance_mm: float = 1500.0
-    """Views of one role are one crane only if their fit lies this close to its last height."""
+    """Without pixel noise: views of one role are one crane only if their fit lies this close
+    to its last height."""
+    max_disagreement_sigmas: float = 3.0
+    """With pixel noise: views of one role are one crane only if their floor points at the held
+    height lie within this many of their noises (``CraneLocalizer._spreads``) of their
+    noise-weighted mean."""
+    disagreement_cost_mm: float = 1000.0
+    """What views of one role cost per noise of disagreement (the sigmas above)."""
     initial_height_mm: float = 0.0
     """The height a crane seen by one view only is assumed at before any multi-view fix."""
     predict_for_s: float = 5.0
@@ -408,6 +419,8 @@ class Observation:
     pixel: tuple[float, float]
     hinge: tuple[float, float] | None = None
     """The gripper centre, px, when the pose model saw it (``View``)."""
+    score: float = 1.0
+    """The detection's score this frame (what leaving it unexplained costs scales with it)."""
 
 
 @dataclass(frozen=True)
@@ -463,6 +476,7 @@ class CraneLocalizer:
     minimises
 
         sum over cranes of  number of views * their disagreement at the best-fitting height
+                              (views of one role: disagreement_cost_mm * sigmas apart)
                             + single_view_cost_mm if the views are not of both roles
                             + motion_cost_mm * distance from its last reported position
                               / (that position's noise + typical_speed_mm_s * time since)
@@ -470,15 +484,20 @@ class CraneLocalizer:
                               / (height_noise_mm + hoist_speed_mm_s * time since)
                             (a crane never reported: first_sighting_cost_mm plus
                              rail_prior_cost_mm * |x - its share of the rails| / length)
-        + unassigned_cost_mm per observation left out
+        + unassigned_cost_mm * its detection score per observation left out
         + rebinding_cost_mm per observation moved off the crane its track was bound to
 
     subject to: the x order of every rail holds (with unseen cranes at their last reported
     position); no crane moves further from its last multi-view fix than ``max_speed_mm_s``
     times the time since then plus ``gate_slack_mm``; no set of views disagrees by more than
-    ``max_residual_mm``; views of one role only (two longitudinal cameras facing each other,
-    whose rays can almost meet by accident) count together only if their best fit lies within
-    ``height_tolerance_mm`` of the crane's last multi-view height. A per-camera track that
+    ``max_residual_mm``. Views of one role only (two longitudinal cameras facing each other,
+    whose rays can almost meet by accident) give no height: each puts the crane where its ray
+    reaches the crane's held height, with a noise from its geometry (``_spreads``), and they
+    count together only if those points agree within ``max_disagreement_sigmas`` of their
+    noises; their place is the noise-weighted mean, so a near view outweighs a far one, and
+    their disagreement costs ``disagreement_cost_mm`` per sigma. (Without pixel noise, or with
+    the paper's model: only if their best fit lies within ``height_tolerance_mm`` of the held
+    height, at ``len(views)`` times its residual.) A per-camera track that
     swaps objects is thus outvoted by the other views, or by continuity and the rail order when
     a camera sees a crane alone. When every observation's track is already bound and the bound
     assignment is feasible and consistent (residuals under ``consistent_residual_mm``), it is
@@ -730,7 +749,7 @@ class CraneLocalizer:
             for o in observations:
                 crane_of = owner.get(o)
                 if crane_of is None:
-                    cost += settings.unassigned_cost_mm
+                    cost += settings.unassigned_cost_mm * o.score
                 binding = self._bindings.get((o.camera_id, o.track_id))
                 if binding is not None and binding.crane not in (None, crane_of):
                     cost += settings.rebinding_cost_mm
@@ -756,7 +775,14 @@ class CraneLocalizer:
         width, depth = self.site.floorplan.width_mm, self.site.floorplan.depth_mm
         cost = 0.0
         fix: FloorFix | None = None
-        if len(views) > 1:
+        # No height from views of one role: the last one (or the assumed one) holds.
+        held_z = (
+            last_fix.z_mm
+            if last_fix is not None
+            else self._travel_heights.get(crane, settings.initial_height_mm)
+        )
+        spreads = self._spreads(views, held_z, crane, last_fix, time) if len(roles) == 1 else None
+        if len(views) > 1 and spreads is None:
             # Do the views see one point? The model's best fit says.
             try:
                 fix = self.model.locate(views, self._z_ranges[crane])
@@ -775,6 +801,7 @@ class CraneLocalizer:
                 return None
             cost += len(views) * fix.residual_mm
         residual: float | None
+        spread: float | None = None
         if fix is not None and len(roles) == 2:
             x, y, z, residual = fix.x_mm, fix.y_mm, fix.z_mm, fix.residual_mm
             quality: Quality = "multi_view"
@@ -782,17 +809,28 @@ class CraneLocalizer:
             if not (-margin <= x <= width + margin and -margin <= y <= depth + margin):
                 return None
         else:
-            # No height from views of one role: the last one (or the assumed one) holds.
-            if last_fix is not None:
-                z = last_fix.z_mm
-            else:
-                z = self._travel_heights.get(crane, settings.initial_height_mm)
+            z = held_z
             try:
                 per_view = np.array([self.model.floor_at_height(v, z) for v in views])
             except np.linalg.LinAlgError:
                 return None
-            x, y = (float(v) for v in per_view.mean(axis=0))
-            spread = self._spread(views, z, crane, last_fix, time)
+            if spreads is None:
+                x, y = (float(v) for v in per_view.mean(axis=0))
+            else:
+                # Each view's point weighs by its geometry: a near view places the crane within
+                # centimetres, a far one anywhere along metres of yard. Whether they agree, and
+                # the place's noise, allow for the floor model's own error too (the floor).
+                weights = 1.0 / np.square(spreads)
+                x, y = (float(v) for v in weights @ per_view / weights.sum())
+                floor = settings.held_height_noise_mm
+                spread = max(float(1.0 / np.sqrt(weights.sum())), floor)
+                if len(views) > 1:
+                    noises = np.maximum(spreads, floor)
+                    squared = np.sum((per_view - (x, y)) ** 2, axis=1) / np.square(noises)
+                    apart = float(np.sqrt(np.sum(squared)))
+                    if apart > settings.max_disagreement_sigmas:
+                        return None
+                    cost += settings.disagreement_cost_mm * apart
             residual = (
                 float(np.sqrt(np.mean(np.sum((per_view - (x, y)) ** 2, axis=1))))
                 if len(views) > 1
@@ -822,22 +860,22 @@ class CraneLocalizer:
             prior = settings.rail_prior_cost_mm * abs(x - self._prior_x[crane]) / width
             cost += settings.first_sighting_cost_mm + prior
         cameras = tuple(sorted(o.camera_id for o in group))
-        return _Candidate(
-            cost, x, y, z, residual, quality, cameras, spread if quality == "single_view" else None
-        )
+        return _Candidate(cost, x, y, z, residual, quality, cameras, spread)
 
-    def _spread(
+    def _spreads(
         self,
         views: Sequence[View],
         z: float,
         crane: str,
         last_fix: _Position | None,
         time: datetime,
-    ) -> float | None:
-        """How far a one-view floor point may be off: the floor distance its pixel noise and
-        the doubt about its height move it, in the best of the views (a far longitudinal view
-        puts a crane anywhere along a few metres of the yard; a near one within centimetres).
-        None where the settings give no pixel noise (the fixed noise then holds)."""
+    ) -> NDArray[np.float64] | None:
+        """How far each view's floor point at height ``z`` may be off by its geometry: the floor
+        distance its pixel noise and the doubt about its height move it (a far longitudinal
+        view puts a crane anywhere along a few metres of the yard; a near one within
+        centimetres). The floor model's own error at height is not in it: ``_candidate`` never
+        lets a noise fall below ``held_height_noise_mm``. None where the settings give no pixel
+        noise, or a view's geometry fails (the fixed noises then hold)."""
         settings = self.settings
         assert self.model is not None
         if settings.pixel_noise_px is None or not self.model.exact_at_height:
@@ -852,7 +890,7 @@ class CraneLocalizer:
         else:
             return None
         low, high = self._z_ranges[crane]
-        best = math.inf
+        found = []
         for view in views:
             u, v = view.pixel
             try:
@@ -866,13 +904,11 @@ class CraneLocalizer:
                     for h in (max(low, z - doubt), min(high, z + doubt))
                 ]
             except np.linalg.LinAlgError:
-                continue
+                return None
             pixel_term = max(float(np.hypot(*(np.array(p) - base))) for p in shifts)
             height_term = max(float(np.hypot(*(np.array(p) - base))) for p in heights)
-            best = min(best, math.hypot(pixel_term, height_term))
-        # never below the fixed noise of a held height: that also covers the floor model's own
-        # error at height (the paper's eq. 2 is biased above the floor), which is not in the sum
-        return max(best, settings.held_height_noise_mm) if math.isfinite(best) else None
+            found.append(math.hypot(pixel_term, height_term))
+        return np.array(found)
 
     def _order_holds(self, placed_x: Mapping[str, float]) -> bool:
         """Every rail's cranes in their x order (unplaced cranes at their last position)."""
@@ -910,6 +946,7 @@ def observations_from_tracks(tracks: Mapping[str, Sequence[Track]]) -> list[Obse
                     track.track_id,
                     (float(point[0]), float(point[1])),
                     None if hinge is None else (float(hinge[0]), float(hinge[1])),
+                    float(track.score),
                 )
             )
     return found

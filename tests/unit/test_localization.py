@@ -8,6 +8,7 @@ projected through the true cameras, so what a model gets wrong is the model's ow
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 from datetime import UTC, datetime, timedelta
 from typing import Literal
 
@@ -562,3 +563,58 @@ def test_the_rail_order_must_list_the_rails_cranes() -> None:
 def test_tracks_from_a_camera_the_site_lacks_are_refused() -> None:
     with pytest.raises(LocalizationError, match="c9"):
         localizer().step(T0, {"c9": [crane_track(1, (100.0, 100.0))]})
+
+
+def test_a_far_and_a_near_view_of_one_role_are_one_crane_placed_by_the_near_one() -> None:
+    # crane-1 was last fixed mid-yard a while ago and works at the far end of c1's view, where
+    # the pose model's tips are 12 px off (metres of yard there), then comes down the yard into
+    # c2's near view. c2's sighting is crane-1, placed where c2 puts it, not crane-2 (seen near
+    # c1 at the start) come all that way unseen.
+    site = with_cranes(travel_height_mm=1_800.0)
+    crane_localizer = CraneLocalizer(site, x_order=X_ORDER)
+    crane_2 = (12_000.0, 9_000.0, 1_800.0)
+    middle, far = (40_000.0, 9_000.0, 1_800.0), (60_000.0, 9_000.0, 1_800.0)
+    near = next(
+        (x, 9_000.0, 1_800.0)
+        for x in np.arange(far[0] - 2_000.0, 0.0, -500.0)
+        if seen_by(PINHOLES["c2"], (x, 9_000.0, 1_800.0))
+    )
+    assert all(seen_by(PINHOLES["c1"], p) for p in (crane_2, middle, far, near))
+
+    def far_off(track_id: int, point: tuple[float, float, float]) -> Track:
+        u, v = pixel("c1", point)
+        return crane_track(track_id, (u, v - 12.0))
+
+    crane_localizer.step(
+        T0,
+        {
+            "c1": [crane_track(1, pixel("c1", crane_2)), crane_track(2, pixel("c1", middle))],
+            "c3": [crane_track(3, pixel("c3", middle))],
+        },
+    )
+    for k in range(20, 90):
+        crane_localizer.step(T0 + timedelta(seconds=k), {"c1": [far_off(2, far)]})
+    later = T0 + timedelta(seconds=90 + (far[0] - near[0]) / 1_500.0)
+    tracks = {"c1": [far_off(2, near)], "c2": [crane_track(9, pixel("c2", near))]}
+    facts = by_crane(crane_localizer.step(later, tracks))
+    assert set(facts) == {"crane-1"}
+    crane_1 = facts["crane-1"]
+    assert crane_1.cameras == ("c1", "c2")  # type: ignore[attr-defined]
+    assert crane_1.quality == "single_view"  # type: ignore[attr-defined]
+    assert crane_1.x == pytest.approx(near[0], abs=1_000.0)  # type: ignore[attr-defined]
+
+
+def test_a_weak_track_that_fits_a_crane_only_by_a_long_jump_is_left_out() -> None:
+    # crane-1 was fixed by two views, then went out of sight (lowered into a furnace). A weak
+    # detection at the far end of the yard 25 s later is a false crane, not crane-1 gone there;
+    # a confident one is believed.
+    far = (60_000.0, 9_000.0, CRANE_1[2])
+    assert seen_by(PINHOLES["c1"], far)
+    for score, believed in ((0.5, False), (1.0, True)):
+        crane_localizer = localizer()
+        crane_localizer.step(T0, sightings({"a": CRANE_1}, ("c1", "c3")))
+        track = replace(crane_track(5, pixel("c1", far)), score=score)
+        facts = by_crane(crane_localizer.step(T0 + timedelta(seconds=25), {"c1": [track]}))
+        assert ("crane-1" in facts) == believed
+        assert crane_localizer.last_assignment is not None
+        assert len(crane_localizer.last_assignment.unassigned) == (0 if believed else 1)
