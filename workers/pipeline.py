@@ -11,13 +11,16 @@ Paper section 3.2 end to end, one time step at a time (DESIGN.md, "The data flow
    ``MIN_VIEW_FRAMES`` of the interval's frames (``CLIP_FRAMES`` crops sampled evenly,
    ``sample_positions``) goes to the activity classifier, which fuses the views; a grasp or a
    release becomes an ``ActivityObserved`` fact at t_act (``representative_time``, eq. 5) with
-   the coordinates of the fix at t_act and the fused probability as confidence.
+   the coordinates of the fix at t_act and the fused probability as confidence. A crane hidden
+   for a stretch of its stop (``Proposal.longest_hidden``: reaching into a furnace) handled
+   while hidden: t_act is then the middle of that stretch (``observed_fact``).
 
 The handling gate: a grasp or a release lowers the gripper to the workpiece, so a crane that
 stands with its gripper high (a loaded crane waiting at travel height, a parked one) is not
 handling whatever its clip looks like. When the site sets ``thresholds.handling_height_mm``, a
 proposal is classified only if one of its multi-view fixes (the only ones with a measured
-height) lies at or below it, or if it has none (nothing then says the gripper stayed up).
+height) lies at or below it, or if it has none, or if the crane was hidden for a stretch of it
+(nothing then says the gripper stayed up).
 
 The crops are cut the way ``training.activity_data`` cut the training clips from the true
 boxes: per frame, around that frame's crane box, a square of ``SIDE_FACTOR`` times the box's
@@ -305,11 +308,24 @@ def view_clips(
 
 
 def observed_fact(
-    site_name: str, crane: str, fixes: Sequence[CranePosition], decision: ActivityDecision
+    site_name: str,
+    crane: str,
+    fixes: Sequence[CranePosition],
+    decision: ActivityDecision,
+    hidden: tuple[datetime, datetime] | None = None,
 ) -> ActivityObserved:
-    """The primitive at t_act (eq. 5), at the fix of t_act, with a deterministic id."""
-    t_act = representative_time(fixes)
-    fix = min(fixes, key=lambda f: abs((f.time - t_act).total_seconds()))
+    """The primitive at t_act, with a deterministic id: eq. 5 over the fixes, or, when the
+    crane was hidden for a stretch of its stop (``Proposal.longest_hidden``: inside a furnace,
+    at the press), the middle of that stretch, at the last fix before it (where the crane was
+    last seen going in)."""
+    if hidden is None:
+        t_act = representative_time(fixes)
+        fix = min(fixes, key=lambda f: abs((f.time - t_act).total_seconds()))
+    else:
+        vanished, reappeared = hidden
+        t_act = vanished + (reappeared - vanished) / 2
+        t_act = t_act.replace(microsecond=t_act.microsecond // 1000 * 1000)
+        fix = max((f for f in fixes if f.time <= vanished), key=lambda f: f.time)
     return ActivityObserved(
         id=keyed_event_id(site_name, crane, "ActivityObserved", t_act),
         time=t_act,
@@ -491,7 +507,8 @@ class SitePipeline:
     def _lowered(self, proposal: Proposal) -> bool:
         """Whether the gripper may have come down to handle (module docstring, the gate)."""
         limit = self.site.thresholds.handling_height_mm
-        if limit is None:
+        if limit is None or proposal.hidden:
+            # a crane hidden at its stop may have come down unseen
             return True
         heights = [f.z for f in proposal.fixes if f.quality == "multi_view"]
         return not heights or min(heights) <= limit
@@ -530,7 +547,9 @@ class SitePipeline:
         classification_s: float,
         streaming: bool,
     ) -> Decision | None:
-        fact = observed_fact(self.site.name, proposal.crane, proposal.fixes, decision)
+        fact = observed_fact(
+            self.site.name, proposal.crane, proposal.fixes, decision, proposal.longest_hidden
+        )
         recent = self._emitted.setdefault(proposal.crane, deque(maxlen=RECENT_FACTS))
         if fact.event_id in recent:
             return None

@@ -10,10 +10,14 @@ itself, not a move.
 ``ProposalTracker.update(position)`` takes each crane's ``CranePosition`` telemetry in time
 order and returns the proposal it closes, if any. Only fixes seen by a camera count:
 ``predicted`` positions (the last fix repeated while no camera sees the crane) are evidence of
-nothing, so they neither extend nor break a run; if no real fix arrives for longer than
-``max_gap_s`` (``MAX_GAP_S``) the run ends at its last real fix. A run of a single fix is no
-interval and is dropped. ``open_run(crane)`` shows the run still growing, for recognition that
-classifies before the crane moves again; ``close_all()`` ends every run (end of stream).
+nothing, so they neither extend nor break a run. After longer than ``max_gap_s`` (``MAX_GAP_S``)
+without a real fix, the run goes on only if the crane reappears within ``reappear_mm``
+(``REAPPEAR_MM``) of where it vanished, and within ``max_occlusion_s`` (``MAX_OCCLUSION_S``):
+a crane handling inside a furnace or at the press is hidden for half a minute and comes out
+where it went in, and that hidden stretch is the handling. Otherwise the run ends at its last
+real fix. A run of a single fix is no interval and is dropped. ``open_run(crane)`` shows the
+run still growing, for recognition that classifies before the crane moves again;
+``close_all()`` ends every run (end of stream).
 
 Pure: no I/O, no clock; times come from the telemetry.
 """
@@ -34,6 +38,16 @@ releases fell apart into pieces too short to classify. A crane that moved while 
 the run anyway at its next fix, further than theta from the last."""
 
 
+MAX_OCCLUSION_S = 120.0
+"""The longest a crane may be hidden inside one stationary interval. On the twin's paper days
+a crane reaching into a furnace vanishes for 30-40 s (its trolley drives in at y = 19.5 m, out
+of every camera's sight, and back); a few minutes unseen is no handling the clips can show."""
+REAPPEAR_MM = 2500.0
+"""How near where it vanished a hidden crane must reappear for its run to go on: the trolley
+vanishes going in and reappears coming out, a metre or so apart, and one camera alone puts it
+within a metre more (a crane that drove elsewhere while hidden reappears metres away)."""
+
+
 class ProposalError(ValueError):
     """Telemetry that cannot be taken in order (names the crane and the times)."""
 
@@ -45,6 +59,16 @@ class Proposal:
     end: datetime
     fixes: tuple[CranePosition, ...]
     """The stationary fixes, first to last (seen by a camera; predicted ones left out)."""
+    hidden: tuple[tuple[datetime, datetime], ...] = ()
+    """The stretches over which the crane was hidden longer than ``max_gap_s`` and reappeared
+    where it vanished (the last fix before, the first after), in time order."""
+
+    @property
+    def longest_hidden(self) -> tuple[datetime, datetime] | None:
+        """The longest hidden stretch (the earliest of equals), if any."""
+        if not self.hidden:
+            return None
+        return max(self.hidden, key=lambda span: (span[1] - span[0], -span[0].timestamp()))
 
     @property
     def duration_s(self) -> float:
@@ -54,6 +78,7 @@ class Proposal:
 @dataclass
 class _Run:
     fixes: list[CranePosition] = field(default_factory=list)
+    hidden: list[tuple[datetime, datetime]] = field(default_factory=list)
 
     @property
     def last(self) -> CranePosition:
@@ -61,13 +86,27 @@ class _Run:
 
 
 class ProposalTracker:
-    def __init__(self, theta_mm: float, *, max_gap_s: float = MAX_GAP_S) -> None:
+    def __init__(
+        self,
+        theta_mm: float,
+        *,
+        max_gap_s: float = MAX_GAP_S,
+        max_occlusion_s: float = MAX_OCCLUSION_S,
+        reappear_mm: float = REAPPEAR_MM,
+    ) -> None:
         if not theta_mm > 0:
             raise ValueError(f"theta must be positive, got {theta_mm}")
-        if not max_gap_s > 0:
-            raise ValueError(f"max_gap_s must be positive, got {max_gap_s}")
+        for name, value in (
+            ("max_gap_s", max_gap_s),
+            ("max_occlusion_s", max_occlusion_s),
+            ("reappear_mm", reappear_mm),
+        ):
+            if not value > 0:
+                raise ValueError(f"{name} must be positive, got {value}")
         self.theta_mm = theta_mm
         self.max_gap_s = max_gap_s
+        self.max_occlusion_s = max(max_occlusion_s, max_gap_s)
+        self.reappear_mm = reappear_mm
         self._runs: dict[str, _Run] = {}
         self._latest: dict[str, datetime] = {}
 
@@ -88,7 +127,10 @@ class ProposalTracker:
             return None
         gap = (now - run.last.time).total_seconds()
         step = math.hypot(position.x - run.last.x, position.y - run.last.y)
-        if gap <= self.max_gap_s and step <= self.theta_mm:
+        stays = step <= self.theta_mm if gap <= self.max_gap_s else step <= self.reappear_mm
+        if stays and gap <= self.max_occlusion_s:
+            if gap > self.max_gap_s:
+                run.hidden.append((run.last.time, now))
             run.fixes.append(position)
             return None
         self._runs[crane] = _Run([position])
@@ -109,4 +151,4 @@ class ProposalTracker:
 def _finished(crane: str, run: _Run) -> Proposal | None:
     if len(run.fixes) < 2:
         return None
-    return Proposal(crane, run.fixes[0].time, run.last.time, tuple(run.fixes))
+    return Proposal(crane, run.fixes[0].time, run.last.time, tuple(run.fixes), tuple(run.hidden))

@@ -124,7 +124,9 @@ furnace_doors:
 thresholds:
   theta_mm: 800
   delta_mm: 800
-  handling_height_mm: 1000
+  # The tongs come down to 1.2 m at the press (a workpiece on its 0.9 m anvil) and lower in the
+  # yard and the furnaces; at the 1.8 m travel height they are not handling.
+  handling_height_mm: 1500
 # Floor localization: left unset, triangulation with each camera's P when every camera has one
 # (on the twin its median error is a third of the paper's eq. 2-3, bench/localization.py), else
 # the paper's model. `localization: projective` or `localization: homography` fixes the choice.

@@ -35,6 +35,7 @@ from workers.pipeline import (
     StreamingSettings,
     crane_crops,
     matched_box,
+    observed_fact,
     view_clips,
 )
 from workers.sinks import CollectingSink, EmitterSink, StoreSink
@@ -228,6 +229,21 @@ def test_the_fact_is_at_t_act_at_the_fix_of_t_act_decided_when_the_crane_moved_o
     assert decision.classification_s <= decision.processing_s
 
 
+def test_a_crane_hidden_at_its_stop_handled_in_the_middle_of_the_stretch_it_was_hidden() -> None:
+    # into a furnace: seen going in (y rising) and coming out, hidden for 36 s in between
+    seen = [(0, 15800.0), (1, 16300.0), (2, 16800.0), (3, 17800.0), (40, 17000.0), (41, 16000.0)]
+    fixes = [
+        CranePosition(time=at(k), crane=CRANE_ID, x=27000.0, y=y, z=1800.0, quality="single_view")
+        for k, y in seen
+    ]
+    fused = {"grasp": 0.05, "release": 0.9, "none": 0.05}
+    decision = ActivityDecision("release", 0.9, fused, (fused,))
+    fact = observed_fact(SITE.name, CRANE_ID, fixes, decision, (at(3), at(40)))
+    assert fact.time == at(3) + timedelta(seconds=18.5)
+    assert (fact.x, fact.y) == (27000.0, 17800.0)  # where it was last seen going in
+    assert fact.id == keyed_event_id(SITE.name, CRANE_ID, "ActivityObserved", fact.time)
+
+
 def test_the_same_input_gives_the_same_facts_with_the_same_ids() -> None:
     first = [f.to_json() for f, _ in run(stop_and_go())[1].facts]
     second = [f.to_json() for f, _ in run(stop_and_go())[1].facts]
@@ -297,6 +313,21 @@ def test_a_stop_with_the_gripper_high_in_every_multi_view_fix_is_not_handling() 
     # Without the site's handling height there is no gate.
     _, _, ungated, _ = run(raised(stop_and_go()), site=UNGATED)
     assert len(ungated.calls) == 1
+
+
+def test_a_stop_where_the_crane_was_hidden_for_a_while_passes_the_gate_and_is_handled_then() -> (
+    None
+):
+    # Seen high going in and coming out, hidden for 30 s in between (inside a furnace): nothing
+    # says the gripper stayed up, and the handling is in the middle of the hidden stretch.
+    script = raised(stop_and_go(stop=range(5, 50), end=55))
+    hidden = range(10, 40)
+    script = [Instant(None, ()) if k in hidden else i for k, i in enumerate(script)]
+    pipeline, sink, classifier, _ = run(script, site=GATED)
+    assert len(classifier.calls) == 1
+    assert pipeline.counts.raised == 0
+    [(fact, _)] = sink.facts
+    assert fact.time == at(9) + timedelta(seconds=15.5)
 
 
 def test_a_stop_seen_by_one_view_only_has_no_measured_height_and_is_classified() -> None:

@@ -9,7 +9,7 @@ from typing import Literal
 import pytest
 
 from backend.domain.events import CranePosition
-from workers.proposal import ProposalError, ProposalTracker
+from workers.proposal import MAX_OCCLUSION_S, REAPPEAR_MM, ProposalError, ProposalTracker
 
 T0 = datetime(2024, 10, 1, 6, 0, tzinfo=UTC)
 THETA = 800.0
@@ -66,10 +66,54 @@ def test_predicted_fixes_neither_extend_nor_break_a_run_and_a_long_gap_ends_it()
     tracker.update(fix(1, 5100))
     for t in (2, 3, 4, 5):
         assert tracker.update(fix(t, 5100, quality="predicted")) is None
-    closed = tracker.update(fix(6, 5150))  # 5 s after the last real fix: the run has ended
+    # 5 s after the last real fix, and 3 m away: it drove off while unseen; the run has ended
+    closed = tracker.update(fix(6, 8100))
     assert closed is not None
     assert closed.end == T0 + timedelta(seconds=1)
     assert [f.x for f in closed.fixes] == [5000, 5100]
+    assert closed.hidden == ()
+
+
+def test_a_crane_hidden_at_its_stop_that_reappears_where_it_vanished_stays_in_one_run() -> None:
+    # A crane reaching into a furnace: its trolley drives in at 500 mm/s and out of sight for
+    # half a minute, and comes out where it went in. The hidden stretch is the handling.
+    tracker = ProposalTracker(THETA)
+    ys = [15800, 16300, 16800, 17300, 17800]
+    for t, y in enumerate(ys):
+        assert tracker.update(fix(t, 27000, y)) is None
+    for t in range(5, 10):
+        assert tracker.update(fix(t, 27000, 17800, quality="predicted")) is None
+    back = [(40, 17000), (41, 16500), (42, 16000), (43, 15800)]
+    for t, y in back:
+        assert tracker.update(fix(t, 27000, y)) is None
+    closed = tracker.update(fix(44, 29000, 15000))  # drives off
+    assert closed is not None
+    assert (closed.start, closed.end) == (T0, T0 + timedelta(seconds=43))
+    assert len(closed.fixes) == 9
+    hidden = (T0 + timedelta(seconds=4), T0 + timedelta(seconds=40))
+    assert closed.hidden == (hidden,)
+    assert closed.longest_hidden == hidden
+
+
+@pytest.mark.parametrize(
+    ("gap_s", "reappears_at", "one_run"),
+    [
+        (30, 27000 + REAPPEAR_MM, True),
+        (30, 27000 + REAPPEAR_MM + 1, False),
+        (MAX_OCCLUSION_S, 27000, True),
+        (MAX_OCCLUSION_S + 1, 27000, False),
+    ],
+)
+def test_a_hidden_crane_stays_in_its_run_only_if_it_reappears_near_and_soon(
+    gap_s: float, reappears_at: float, one_run: bool
+) -> None:
+    tracker = ProposalTracker(THETA)
+    tracker.update(fix(0, 27000))
+    tracker.update(fix(1, 27000))
+    closed = tracker.update(fix(1 + gap_s, reappears_at))
+    assert (closed is None) == one_run
+    if closed is not None:
+        assert closed.hidden == ()
 
 
 def test_cranes_are_tracked_apart_and_the_end_of_the_stream_closes_every_run() -> None:
@@ -89,7 +133,15 @@ def test_telemetry_out_of_order_is_refused_naming_the_crane() -> None:
         tracker.update(fix(5, 5000))
 
 
-@pytest.mark.parametrize("bad", [{"theta_mm": 0.0}, {"theta_mm": 800.0, "max_gap_s": -1.0}])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"theta_mm": 0.0},
+        {"theta_mm": 800.0, "max_gap_s": -1.0},
+        {"theta_mm": 800.0, "max_occlusion_s": 0.0},
+        {"theta_mm": 800.0, "reappear_mm": 0.0},
+    ],
+)
 def test_a_threshold_that_is_not_positive_is_refused(bad: dict[str, float]) -> None:
     with pytest.raises(ValueError, match="must be positive"):
         ProposalTracker(**bad)

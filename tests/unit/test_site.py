@@ -97,7 +97,7 @@ def test_default_site_is_the_papers_shop() -> None:
     )
     assert site.thresholds.theta_mm == 800
     assert site.thresholds.delta_mm == 800
-    assert site.thresholds.handling_height_mm == 1000  # the gripper comes down to handle
+    assert site.thresholds.handling_height_mm == 1500  # the gripper comes down to handle
     assert {(c.travel_height_mm, c.max_height_mm) for c in site.cranes} == {(1800, 4500)}
     assert {c.tong_length_mm for c in site.cranes} == {1800}  # the twin's tongs
     assert site.localization is None
