@@ -224,7 +224,7 @@ def corrected_fold(
             corrections.append(item)
             track = tracks.get(in_error, [])
             seen = track[: bisect.bisect_right(track_times.get(in_error, []), instant)]
-            offered = suggest(state, folded, in_error, site.thresholds, seen)
+            offered = suggest(state, folded, in_error, site.thresholds, seen, site)
             checks.append(SuggestionCheck(item, tuple(s.recovery for s in offered), site))
         try:
             derived = apply(state, item, site)

@@ -321,7 +321,7 @@ def commands_router(
             positions = store.read_positions(
                 crane, max(start, current.since - TELEMETRY_SPAN), None
             )
-            found = suggest(state, facts, crane, site.thresholds, positions)
+            found = suggest(state, facts, crane, site.thresholds, positions, site)
         views = []
         for rank, suggestion in enumerate(found, start=1):
             recovery = suggestion.recovery

@@ -12,6 +12,7 @@ source, the line, the field path and what is wrong.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from functools import cached_property
 from typing import Annotated, Any, Literal
@@ -86,6 +87,16 @@ class Region(_SiteModel):
 
     def contains(self, x: float, y: float) -> bool:
         return point_in_polygon(x, y, self.polygon)
+
+    def distance_mm(self, x: float, y: float) -> float:
+        """How far (x, y) is from the region: 0 inside, else to its nearest edge."""
+        if self.contains(x, y):
+            return 0.0
+        corners = self.polygon
+        return min(
+            _segment_distance(x, y, *a, *b)
+            for a, b in zip(corners, [*corners[1:], *corners[:1]], strict=True)
+        )
 
 
 class Camera(_SiteModel):
@@ -398,6 +409,13 @@ def point_in_polygon(x: float, y: float, polygon: Sequence[Point2]) -> bool:
             if x < crossing:
                 inside = not inside
     return inside
+
+
+def _segment_distance(x: float, y: float, x0: float, y0: float, x1: float, y1: float) -> float:
+    dx, dy = x1 - x0, y1 - y0
+    length2 = dx * dx + dy * dy
+    t = 0.0 if length2 == 0 else max(0.0, min(1.0, ((x - x0) * dx + (y - y0) * dy) / length2))
+    return math.hypot(x - (x0 + t * dx), y - (y0 + t * dy))
 
 
 def _on_segment(x: float, y: float, x0: float, y0: float, x1: float, y1: float) -> bool:

@@ -24,13 +24,17 @@ one, or a later one seen while in Error) at point p, with the classifier's confi
 
 ``L(d) = exp(-d^2 / (2 delta^2))`` is how plausible it is that localization put a workpiece d
 mm from where the crane took it (delta, Algorithm 1's grasp radius, is the error the site
-tolerates). F and M split a wrong label between "it was no handling at all" and "grasp and
-release swapped"; R discounts ``missed-release``, which puts W0 right but leaves the crane Idle
-while it holds what it just grasped (the FSM has no single command for "put W0 down there and
-hold W", so the operator fails it again and recovers it holding W). An unknown confidence counts
-as 0.5. The weights are priors to be measured on the twin (how often the first suggestion is
-right) and tuned; a correction reached by two hypotheses adds their weights, and the scores
-returned are the weights' shares (they sum to 1).
+tolerates). For a workpiece lying in a furnace, the forging station or the exit, d is the
+distance to that region, less ``REACH_MM`` (0 inside it or within reach): the cameras see only
+a furnace's door, so a piece released into one is recorded where its crane was last seen going
+in, metres from where it lies, and a crane that takes it out stands before the door. F and M
+split a wrong label between "it was no handling at all" and "grasp and release swapped"; R
+discounts ``missed-release``, which puts W0 right but leaves the crane Idle while it holds what
+it just grasped (the FSM has no single command for "put W0 down there and hold W", so the
+operator fails it again and recovers it holding W). An unknown confidence counts as 0.5. The
+weights are priors to be measured on the twin (how often the first suggestion is right) and
+tuned; a correction reached by two hypotheses adds their weights, and the scores returned are
+the weights' shares (they sum to 1).
 
 A "stop" is a stationary interval of the crane (eq. 4: every step under theta), found in its
 telemetry, or a ``none`` primitive (perception proposes exactly those intervals). Suggestions
@@ -50,7 +54,7 @@ from typing import Literal, TypeAlias
 
 from backend.domain.events import ActivityObserved, CraneFailed, CranePosition, CraneRecovered, Fact
 from backend.domain.fsm import check
-from backend.domain.site import Thresholds
+from backend.domain.site import Site, Thresholds
 from backend.domain.state import ShopState
 from backend.domain.timestamps import format_time
 
@@ -76,6 +80,10 @@ MISSED_RELEASE_DISCOUNT = 0.5
 """R: ``missed-release`` is only half the correction (the crane is left Idle, not Holding)."""
 PUT_DOWN_WEIGHT = 0.3
 """P: after a manual Fail, that the operator failed it because it set its workpiece down."""
+REACH_MM = 2000.0
+"""How far before a furnace, the forging station or the exit a crane stands when it takes a
+piece out of it: it stops before the door and reaches in with its trolley (on the twin the
+bridge stops 1.2 m before the door line)."""
 CANDIDATE_WORKPIECES = 3
 """How many nearest workpieces a grasp hypothesis offers."""
 MIN_STOP_S = 3.0
@@ -169,12 +177,15 @@ def suggest(
     crane: str,
     thresholds: Thresholds,
     positions: Iterable[CranePosition] = (),
+    site: Site | None = None,
 ) -> list[Suggestion]:
     """Ranked corrections for ``crane`` if it is in Error in ``state``; else an empty list.
 
     ``facts`` are the log's facts up to ``state`` (any crane, any order; at least those since
     the held workpiece was taken up, or since the Fail); ``positions`` the crane's telemetry over
-    the same span, if any. Ties rank by hypothesis, then workpiece id: the order is stable.
+    the same span, if any; ``site`` the site's regions, for the distance to a workpiece inside a
+    furnace, the forging station or the exit (module docstring). Ties rank by hypothesis, then
+    workpiece id: the order is stable.
     """
     current = state.crane(crane)
     if current.status != "Error" or current.since is None:
@@ -206,7 +217,7 @@ def suggest(
 
     candidates: list[_Candidate]
     if primitives:
-        candidates = _explain(state, own, telemetry, primitives[-1], held, thresholds)
+        candidates = _explain(state, own, telemetry, primitives[-1], held, thresholds, site)
     else:
         candidates = _manual(state, telemetry, held, crane)
     for candidate in candidates:
@@ -234,6 +245,7 @@ def _explain(
     primitive: ActivityObserved,
     held: str | None,
     thresholds: Thresholds,
+    site: Site | None,
 ) -> list[_Candidate]:
     c = primitive.confidence if primitive.confidence is not None else UNKNOWN_CONFIDENCE
     wrong = 1.0 - c
@@ -266,16 +278,18 @@ def _explain(
         )
 
     if held is None:
-        nearest = _nearest_placed(state, primitive.x, primitive.y)
+        nearest = _nearest_placed(state, primitive.x, primitive.y, site)
         if primitive.activity == "grasp":
-            for piece, distance in nearest:
+            for piece, distance, inside in nearest:
                 add(
                     "nearest-workpiece",
                     Recovery("holding", piece),
                     c * _plausible(distance, thresholds.delta_mm),
                     f"grasp missed: RecoverHolding {piece}, the nearest placed workpiece to the "
                     f"crane's last stationary point ({distance:.0f} mm)",
-                    f"{piece} is placed {distance:.0f} mm from that point, beyond the grasp "
+                    _whereabouts(piece, distance, inside)
+                    if inside is not None
+                    else f"{piece} is placed {distance:.0f} mm from that point, beyond the grasp "
                     f"radius delta = {thresholds.delta_mm:.0f} mm: its recorded place is off",
                     distance_mm=distance,
                 )
@@ -316,14 +330,16 @@ def _explain(
                 "the release was a false detection: RecoverIdle, back to the state before the Fail",
                 "the crane was Idle before the Fail",
             )
-            for piece, distance in nearest:
+            for piece, distance, inside in nearest:
                 add(
                     "misread-grasp",
                     Recovery("holding", piece),
                     wrong * MISREAD_SHARE * _plausible(distance, thresholds.delta_mm),
                     f"the release was a misread grasp: RecoverHolding {piece}, the nearest "
                     f"placed workpiece ({distance:.0f} mm)",
-                    f"{piece} is placed {distance:.0f} mm from the crane's stop",
+                    _whereabouts(piece, distance, inside)
+                    if inside is not None
+                    else f"{piece} is placed {distance:.0f} mm from the crane's stop",
                     distance_mm=distance,
                 )
         return out
@@ -425,13 +441,32 @@ def _manual(
     return out
 
 
-def _nearest_placed(state: ShopState, x: float, y: float) -> list[tuple[str, float]]:
-    """The ``CANDIDATE_WORKPIECES`` Placed workpieces nearest to (x, y); ties by id."""
-    ranked = sorted(
-        (math.hypot(state.active[piece].x - x, state.active[piece].y - y), piece)
-        for piece in state.placed
+def _nearest_placed(
+    state: ShopState, x: float, y: float, site: Site | None
+) -> list[tuple[str, float, str | None]]:
+    """The ``CANDIDATE_WORKPIECES`` Placed workpieces nearest to (x, y), ties by id: each with
+    its distance and, for one lying in a furnace, the forging station or the exit, that
+    region's name (the distance is then to the region: module docstring)."""
+    ranked = []
+    for piece in state.placed:
+        at = state.active[piece]
+        distance = math.hypot(at.x - x, at.y - y)
+        region = site.region_at(at.x, at.y) if site is not None else None
+        inside = None
+        if region is not None and region.kind != "yard":
+            reach = max(0.0, region.distance_mm(x, y) - REACH_MM)
+            distance, inside = min(distance, reach), region.name
+        ranked.append((distance, piece, inside))
+    ranked.sort(key=lambda entry: (entry[0], entry[1]))
+    return [(piece, distance, inside) for distance, piece, inside in ranked[:CANDIDATE_WORKPIECES]]
+
+
+def _whereabouts(piece: str, distance: float, region: str) -> str:
+    return (
+        f"{piece} lies in {region}, {distance:.0f} mm beyond the crane's reach from that point: "
+        "inside it, where a piece lies is the region's business (the cameras see only its "
+        "door), so its recorded place may be metres off"
     )
-    return [(piece, distance) for distance, piece in ranked[:CANDIDATE_WORKPIECES]]
 
 
 def _plausible(distance_mm: float, delta_mm: float) -> float:

@@ -209,6 +209,23 @@ def test_region_at_picks_the_smallest_containing_region(
     assert (region.name if region is not None else None) == expected
 
 
+@pytest.mark.parametrize(
+    ("x", "y", "distance"),
+    [
+        (28_000.0, 20_000.0, 0.0),  # inside furnace-3
+        (28_000.0, 17_000.0, 0.0),  # on its door line
+        (28_000.0, 15_500.0, 1_500.0),  # before the door
+        (35_400.0, 17_000.0, 1_000.0),  # beside its corner, in the gap to furnace-4
+        (35_400.0, 16_000.0, 2**0.5 * 1_000.0),  # off the corner, diagonally
+    ],
+)
+def test_a_regions_distance_is_zero_inside_and_to_its_nearest_edge_outside(
+    x: float, y: float, distance: float
+) -> None:
+    (furnace,) = (r for r in default_site().regions if r.name == "furnace-3")
+    assert furnace.distance_mm(x, y) == pytest.approx(distance)
+
+
 def test_region_at_prefers_the_smaller_region_whatever_the_order() -> None:
     reordered = edited(
         "  - {name: yard, kind: yard, polygon: [[0, 0], [10000, 0], [10000, 5000], [0, 5000]]}\n",

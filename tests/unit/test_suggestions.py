@@ -67,7 +67,7 @@ def suggestions_for(
 ) -> tuple[ShopState, list[Suggestion]]:
     state = fold(facts, SITE).state
     assert state.crane("crane-1").status == "Error", "the case must leave crane-1 in Error"
-    return state, suggest(state, facts, "crane-1", SITE.thresholds, positions or [])
+    return state, suggest(state, facts, "crane-1", SITE.thresholds, positions or [], SITE)
 
 
 # -- the first suggestion, case by case ------------------------------------------------------
@@ -78,6 +78,11 @@ GRASP_BESIDE_WP14: list[Fact] = [
     observe(10, "grasp", 20_320.0 + 800.0),  # WP14 is 1 120 mm away: beyond delta
 ]
 
+GRASP_BEFORE_FURNACE_3: list[Fact] = [
+    register(0, "WP21", 28_000.0, 21_000.0),  # inside furnace-3 (y 17-22.8 m), deep in
+    observe(10, "grasp", 28_500.0, 15_500.0),  # the crane stands 1.5 m before its door line
+]
+
 # fmt: off
 FIRST: list[tuple[str, list[Fact], str, Recovery]] = [
     ("grasp beside a workpiece: it was that workpiece, its place was off",
@@ -85,6 +90,8 @@ FIRST: list[tuple[str, list[Fact], str, Recovery]] = [
     ("the same grasp, barely believed: a false detection",
      [*GRASP_BESIDE_WP14[:2], observe(10, "grasp", 21_120.0, confidence=0.2)],
      "false-detection", Recovery("idle")),
+    ("a grasp before a furnace's door: the piece inside, wherever it was recorded in it",
+     GRASP_BEFORE_FURNACE_3, "nearest-workpiece", Recovery("holding", "WP21")),
     ("a grasp with nothing within metres: not that workpiece",
      [register(0, "WP14", 20_000.0), observe(10, "grasp", 25_000.0)],
      "false-detection", Recovery("idle")),
@@ -158,6 +165,16 @@ def test_the_grasp_suggestion_names_the_workpiece_its_distance_and_the_confidenc
     assert "1120 mm" in first.summary
     assert any("grasp with no workpiece within 800 mm" in line for line in first.evidence)
     assert any("confidence 0.90" in line for line in first.evidence)
+
+
+def test_a_piece_in_a_furnace_counts_from_the_furnace_and_the_evidence_says_so() -> None:
+    state, found = suggestions_for(GRASP_BEFORE_FURNACE_3)
+    first = found[0]
+    assert first.distance_mm == 0.0  # 1.5 m before the door: within the crane's reach
+    assert any("WP21 lies in furnace-3" in line for line in first.evidence)
+    # Without the site's regions the piece is 5.5 m away: a false detection is likelier.
+    bare = suggest(state, GRASP_BEFORE_FURNACE_3, "crane-1", SITE.thresholds)
+    assert bare[0].hypothesis == "false-detection"
 
 
 def test_farther_workpieces_rank_below_nearer_ones() -> None:
