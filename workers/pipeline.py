@@ -324,6 +324,7 @@ def observed_fact(
     else:
         vanished, reappeared = hidden
         t_act = vanished + (reappeared - vanished) / 2
+        # the log keeps times to the millisecond: the id must be the one the stored time gives
         t_act = t_act.replace(microsecond=t_act.microsecond // 1000 * 1000)
         fix = max((f for f in fixes if f.time <= vanished), key=lambda f: f.time)
     return ActivityObserved(

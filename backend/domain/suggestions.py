@@ -115,7 +115,8 @@ class Suggestion:
     evidence: tuple[str, ...] = ()
     """What the hypothesis rests on, one observation a line."""
     distance_mm: float | None = None
-    """For a workpiece taken up: its distance from the crane's stop."""
+    """For a workpiece taken up: its distance from the crane's stop (for one in a furnace, the
+    forging station or the exit: the region's, beyond the crane's reach; module docstring)."""
     confidence: float | None = None
     """The confidence of the primitive the hypothesis is about, if it reported one."""
 
@@ -286,7 +287,7 @@ def _explain(
                     Recovery("holding", piece),
                     c * _plausible(distance, thresholds.delta_mm),
                     f"grasp missed: RecoverHolding {piece}, the nearest placed workpiece to the "
-                    f"crane's last stationary point ({distance:.0f} mm)",
+                    f"crane's last stationary point ({_how_far(distance, inside)})",
                     _whereabouts(piece, distance, inside)
                     if inside is not None
                     else f"{piece} is placed {distance:.0f} mm from that point, beyond the grasp "
@@ -336,7 +337,7 @@ def _explain(
                     Recovery("holding", piece),
                     wrong * MISREAD_SHARE * _plausible(distance, thresholds.delta_mm),
                     f"the release was a misread grasp: RecoverHolding {piece}, the nearest "
-                    f"placed workpiece ({distance:.0f} mm)",
+                    f"placed workpiece ({_how_far(distance, inside)})",
                     _whereabouts(piece, distance, inside)
                     if inside is not None
                     else f"{piece} is placed {distance:.0f} mm from the crane's stop",
@@ -459,6 +460,12 @@ def _nearest_placed(
         ranked.append((distance, piece, inside))
     ranked.sort(key=lambda entry: (entry[0], entry[1]))
     return [(piece, distance, inside) for distance, piece, inside in ranked[:CANDIDATE_WORKPIECES]]
+
+
+def _how_far(distance: float, region: str | None) -> str:
+    if region is None:
+        return f"{distance:.0f} mm"
+    return f"in {region}" if distance == 0 else f"in {region}, {distance:.0f} mm beyond reach"
 
 
 def _whereabouts(piece: str, distance: float, region: str) -> str:
