@@ -362,7 +362,9 @@ class AssociationSettings:
     times its detection's score: the pose model's false cranes are mostly weak ones, so a weak
     track that only fits a crane by a long jump is left out rather than believed."""
     rebinding_cost_mm: float = 500.0
-    """What moving a track off the crane it was bound to costs (identities are sticky)."""
+    """What moving a track off what it was bound to costs, a crane or none (identities are
+    sticky: a far ghost the pose model sees where a crane parks, once judged no crane while
+    that crane was fixed elsewhere, is not taken for it the moment the crane goes out of sight)."""
     motion_cost_mm: float = 1000.0
     """What a crane's move since its last reported position costs per unit of ``moved / (noise
     of that position + typical_speed_mm_s * elapsed)``: a jump costs much right after a good
@@ -485,7 +487,8 @@ class CraneLocalizer:
                             (a crane never reported: first_sighting_cost_mm plus
                              rail_prior_cost_mm * |x - its share of the rails| / length)
         + unassigned_cost_mm * its detection score per observation left out
-        + rebinding_cost_mm per observation moved off the crane its track was bound to
+        + rebinding_cost_mm per observation moved off what its track was bound to (a crane
+          or none)
 
     subject to: the x order of every rail holds (with unseen cranes at their last reported
     position); no crane moves further from its last multi-view fix than ``max_speed_mm_s``
@@ -744,14 +747,15 @@ class CraneLocalizer:
                     break
             if not feasible:
                 continue
-            # observations left out, or moved off the crane their track was bound to
+            # observations left out, or moved off what their track was bound to (a crane, or
+            # none: a track already judged no crane is as sticky as one judged a crane)
             owner = {o: crane for crane, (members, _) in result.items() for o in members}
             for o in observations:
                 crane_of = owner.get(o)
                 if crane_of is None:
                     cost += settings.unassigned_cost_mm * o.score
                 binding = self._bindings.get((o.camera_id, o.track_id))
-                if binding is not None and binding.crane not in (None, crane_of):
+                if binding is not None and binding.crane != crane_of:
                     cost += settings.rebinding_cost_mm
             if cost >= best_cost:
                 continue

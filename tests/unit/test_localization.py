@@ -618,3 +618,32 @@ def test_a_weak_track_that_fits_a_crane_only_by_a_long_jump_is_left_out() -> Non
         assert ("crane-1" in facts) == believed
         assert crane_localizer.last_assignment is not None
         assert len(crane_localizer.last_assignment.unassigned) == (0 if believed else 1)
+
+
+def test_a_track_judged_no_crane_while_the_crane_was_elsewhere_stays_none_when_it_vanishes() -> (
+    None
+):
+    # A ghost the pose model sees at the far end of c1's view while crane-1 is fixed mid-yard
+    # by two views: left out. When crane-1 then goes out of sight, the ghost is still no crane.
+    far = (60_000.0, 9_000.0, CRANE_1[2])
+    ghost = replace(crane_track(5, pixel("c1", far)), score=0.6)
+
+    def after_ten_seconds_beside_crane_1() -> CraneLocalizer:
+        crane_localizer = localizer()
+        for k in range(10):
+            tracks = sightings({"a": CRANE_1}, ("c1", "c3"))
+            tracks["c1"].append(ghost)
+            crane_localizer.step(T0 + timedelta(seconds=k), tracks)
+            assert crane_localizer.last_assignment is not None
+            assert [o.track_id for o in crane_localizer.last_assignment.unassigned] == [5]
+        return crane_localizer
+
+    # 30 s later crane-2 comes into c3's view (a new track: the assignment is searched again)
+    later = T0 + timedelta(seconds=40)
+    crane_2 = crane_track(7, pixel("c3", CRANE_2))
+    facts = after_ten_seconds_beside_crane_1().step(later, {"c1": [ghost], "c3": [crane_2]})
+    assert [f.crane for f in facts] == ["crane-2"]
+    # The same detection as a track never judged is believed: the cost is the judgement's.
+    fresh = replace(ghost, track_id=6)
+    facts = after_ten_seconds_beside_crane_1().step(later, {"c1": [fresh], "c3": [crane_2]})
+    assert [f.crane for f in facts] == ["crane-1", "crane-2"]
