@@ -84,11 +84,6 @@ from workers.tracking import Track
 BUFFER_FRAMES = 900
 """Crops kept per crane and camera: 15 minutes at 1 FPS, 11 MB. A longer stand keeps only its
 last 15 minutes for its clip (a crane parked that long is waiting, not handling)."""
-MIN_CROP_WIDTH_PX = 10.0
-"""A crane imaged narrower than this gives the classifier no clip: its tongs are a pixel or two
-wide. On the twin's paper-1002 day the classifier read a parked crane, a few pixels wide in the
-far camera, as 17 grasps and releases in two hours, none of them real. The far view of a crane
-at the press is as narrow, so a handling seen by that view alone goes unclassified."""
 RECENT_FACTS = 32
 """Per crane, how many of its latest fact ids are remembered to refuse a repeat."""
 EMITTED = frozenset({"grasp", "release"})
@@ -275,10 +270,8 @@ def crane_crops(
     frames: Mapping[str, NDArray[np.uint8]],
     size: int = CLIP_SIZE,
     side_factor: float = SIDE_FACTOR,
-    min_width_px: float = MIN_CROP_WIDTH_PX,
 ) -> dict[str, dict[str, NDArray[np.uint8]]]:
-    """Per crane, per camera: the crop around the box of the track the localizer gave it, if
-    that box is at least ``min_width_px`` wide (``MIN_CROP_WIDTH_PX``)."""
+    """Per crane, per camera: the crop around the box of the track the localizer gave it."""
     if step.assignment is None:
         return {}
     out: dict[str, dict[str, NDArray[np.uint8]]] = {}
@@ -293,7 +286,7 @@ def crane_crops(
             if image is None or track is None:
                 continue
             box = matched_box(track, step.detections.get(camera))
-            if not all(map(math.isfinite, box)) or box[2] - box[0] < min_width_px:
+            if not all(map(math.isfinite, box)):
                 continue
             window = crop_window(box, side_factor)
             out.setdefault(crane, {})[camera] = crop(image, window, size)

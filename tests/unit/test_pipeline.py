@@ -429,14 +429,6 @@ def test_crane_crops_cut_each_assigned_camera_and_skip_a_camera_without_a_frame(
     assert crane_crops(PerceptionStep(at(6), {}, {}, [], None), frames) == {}
 
 
-def test_a_crane_imaged_too_narrow_for_its_tongs_to_show_gives_no_crop() -> None:
-    front = ScriptedFront(stop_and_go())
-    frames = {c: image(c, 6) for c in ("c1", "c2", "c3")}
-    step = front.step(at(6), frames)  # every box is 30 px wide
-    assert set(crane_crops(step, frames, min_width_px=30.0)[CRANE_ID]) == {"c1", "c3"}
-    assert crane_crops(step, frames, min_width_px=30.5) == {}
-
-
 @pytest.mark.parametrize(
     ("count", "clipped"), [(0, False), (3, False), (4, True), (10, True), (40, True)]
 )
