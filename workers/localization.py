@@ -373,9 +373,9 @@ class AssociationSettings:
     """How far a multi-view position may be off, for the motion cost."""
     pixel_noise_px: float | None = 3.0
     """A keypoint's typical error: with it, a one-view position's noise is worked out from its
-    view's geometry (``CraneLocalizer._spreads``); None: the fixed noises below. (The shipped
-    pose model's arm-tip midpoint is within 2-4 px of the annotation in two cases of three on
-    the held-out days; 2 px, its median, made a far view too sure of itself to be outweighed.)"""
+    view's geometry (``CraneLocalizer._spreads``); None: the fixed noises below. (At 2 px a far
+    view was too sure of itself for a near view of the same crane to outweigh it, and demo-1001
+    swapped identities: ``forgetrace sim localize`` prints its identity errors.)"""
     travel_height_noise_mm: float = 1000.0
     """How far the gripper may be from the site's travel height while the crane works."""
     held_height_noise_mm: float = 3000.0
@@ -877,9 +877,10 @@ class CraneLocalizer:
         """How far each view's floor point at height ``z`` may be off by its geometry: the floor
         distance its pixel noise and the doubt about its height move it (a far longitudinal
         view puts a crane anywhere along a few metres of the yard; a near one within
-        centimetres). The floor model's own error at height is not in it: ``_candidate`` never
-        lets a noise fall below ``held_height_noise_mm``. None where the settings give no pixel
-        noise, or a view's geometry fails (the fixed noises then hold)."""
+        centimetres). The floor model's own error at height is not in it: ``_candidate``
+        weighs the views by these, but never lets a position's noise, nor the noises their
+        agreement is judged by, fall below ``held_height_noise_mm``. None where the settings
+        give no pixel noise, or a view's geometry fails (the fixed noises then hold)."""
         settings = self.settings
         assert self.model is not None
         if settings.pixel_noise_px is None or not self.model.exact_at_height:
