@@ -21,7 +21,7 @@ between sides.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -67,6 +67,9 @@ class ClipRecord:
     """Frames of the interval in which this camera saw the crane (the clip samples these)."""
     times: tuple[str, ...]
     """The sampled frames' times."""
+    source: str = "truth"
+    """How the clip was cut: ``truth`` (the true interval and boxes, this module) or
+    ``pipeline`` (a proposal of the live pipeline, ``training.pipeline_clips``)."""
 
 
 @dataclass(frozen=True)
@@ -175,13 +178,20 @@ def write_shard(out_dir: Path, run: str, clips: Sequence[ViewClip]) -> Path:
     return shard
 
 
+PIPELINE_SHARD_PREFIX: Final = "pipeline-"
+"""``pipeline-<run>``: the shard of a run's clips as the live pipeline cuts them."""
+
+
 def export_activity_dataset(
     runs: Mapping[str, Path],
     out_dir: Path,
     splits: Mapping[str, str],
     progress: Callable[[str], None] | None = None,
+    pipeline_clips: Callable[[Path], Iterable[ViewClip]] | None = None,
 ) -> dict[str, Any]:
-    """One shard per run, and ``dataset.json`` naming each run's split; returns the summary."""
+    """One shard per run, and ``dataset.json`` naming each run's split; returns the summary.
+    With ``pipeline_clips`` (``training.pipeline_clips``), each run also gets a shard
+    ``pipeline-<run>`` of the clips the pipeline cuts from it, in the run's split."""
     unknown = sorted(set(splits.values()) - set(SPLITS))
     if unknown:
         raise ValueError(f"unknown split(s) {unknown}; use {', '.join(SPLITS)}")
@@ -189,14 +199,20 @@ def export_activity_dataset(
     if missing:
         raise ValueError(f"no split given for run(s) {', '.join(missing)}")
     counts: dict[str, dict[str, int]] = {}
+    shard_splits: dict[str, str] = {}
     for name, path in runs.items():
-        clips = list(extract_clips(path))
-        write_shard(out_dir, name, clips)
-        per_label = {label: sum(c.record.label == label for c in clips) for label in LABELS}
-        counts[name] = per_label
-        if progress is not None:
-            progress(f"{name}: {len(clips)} view clips {per_label}")
-    summary = {"runs": {name: splits[name] for name in runs}, "clips": counts, "labels": LABELS}
+        shards: list[tuple[str, Iterable[ViewClip]]] = [(name, extract_clips(path))]
+        if pipeline_clips is not None:
+            shards.append((PIPELINE_SHARD_PREFIX + name, pipeline_clips(path)))
+        for shard, cut in shards:
+            clips = list(cut)
+            write_shard(out_dir, shard, clips)
+            per_label = {label: sum(c.record.label == label for c in clips) for label in LABELS}
+            counts[shard] = per_label
+            shard_splits[shard] = splits[name]
+            if progress is not None:
+                progress(f"{shard}: {len(clips)} view clips {per_label}")
+    summary = {"runs": shard_splits, "clips": counts, "labels": LABELS}
     (out_dir / "dataset.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return summary
 
@@ -214,6 +230,9 @@ class ClipSet:
 
     def __len__(self) -> int:
         return len(self.labels)
+
+    def sources(self) -> list[str]:
+        return sorted({r.source for r in self.records})
 
 
 def has_split(dataset: Path, split: str) -> bool:

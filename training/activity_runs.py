@@ -12,14 +12,14 @@ lighting and workpieces the network never saw.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 from sim.generate import generate
 from sim.scenario import Scenario, load_scenario
-from training.activity_data import export_activity_dataset
+from training.activity_data import ViewClip, export_activity_dataset
 from training.pose_runs import EVALUATION_SEED, varied_realism
 
 TRAINING_SEEDS: tuple[int, ...] = tuple(range(201, 213))
@@ -54,11 +54,14 @@ def build_activity_dataset(
     reuse: Sequence[Path] = (),
     extra_train: Sequence[Path] = (),
     log: Callable[[str], None] = print,
+    pipeline_clips: Callable[[Path], Iterable[ViewClip]] | None = None,
 ) -> dict[str, Any]:
     """Generate the recipe's runs under ``out/runs`` (kept, reused if present; a run in
     ``reuse`` with the same folder name is used instead of generating it) and cut them into
     the dataset in ``out``; ``out/recipe.json`` records what was done. ``extra_train`` are
-    runs generated elsewhere (the pose dataset's days) that are cut for training as well."""
+    runs generated elsewhere (the pose dataset's days) that are cut for training as well.
+    ``pipeline_clips`` also cuts every run as the live pipeline does (``pipeline-<run>``
+    shards, ``training.pipeline_clips``)."""
     test_seeds = {seed for _, seed in recipe.test_runs}
     overlap = sorted(test_seeds & set(recipe.seeds))
     if overlap:
@@ -94,7 +97,7 @@ def build_activity_dataset(
             raise ValueError(f"{run}: a run named {run.name} is already in the dataset")
         runs[run.name] = run
         splits[run.name] = "train"
-    summary = export_activity_dataset(runs, out, splits, progress=log)
+    summary = export_activity_dataset(runs, out, splits, log, pipeline_clips)
     record = {**summary, "recipe": asdict(recipe), "folders": {k: str(v) for k, v in runs.items()}}
     (out / "recipe.json").write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
     return record

@@ -231,15 +231,16 @@ def predict(net: ActivityNet, clips: ClipSet, batch: int = 32) -> NDArray[np.flo
     return np.concatenate(rows) if rows else np.zeros((0, len(LABELS)))
 
 
-def interval_key(record: ClipRecord) -> tuple[str, str, str]:
-    return record.run, record.crane, record.start
+def interval_key(record: ClipRecord) -> tuple[str, str, str, str]:
+    """One interval's views share this (a run's truth and pipeline cuts are apart)."""
+    return record.source, record.run, record.crane, record.start
 
 
 def fuse_views(
     probabilities: NDArray[np.float64], records: Sequence[ClipRecord]
-) -> dict[tuple[str, str, str], NDArray[np.float64]]:
+) -> dict[tuple[str, str, str, str], NDArray[np.float64]]:
     """Each interval's fused class probabilities: the mean over the views that saw it."""
-    groups: dict[tuple[str, str, str], list[int]] = defaultdict(list)
+    groups: dict[tuple[str, str, str, str], list[int]] = defaultdict(list)
     for k, record in enumerate(records):
         groups[interval_key(record)].append(k)
     return {key: probabilities[rows].mean(axis=0) for key, rows in groups.items()}
@@ -275,9 +276,17 @@ class Accuracy:
 class ActivityEvaluation:
     views: Accuracy
     intervals: Accuracy
+    by_source: dict[str, ActivityEvaluation] = field(default_factory=dict)
+    """The same per ``ClipRecord.source``, when the clips come from more than one."""
 
     def to_json(self) -> dict[str, Any]:
-        return {"view_clips": self.views.to_json(), "intervals": self.intervals.to_json()}
+        figures: dict[str, Any] = {
+            "view_clips": self.views.to_json(),
+            "intervals": self.intervals.to_json(),
+        }
+        if self.by_source:
+            figures["by_source"] = {k: v.to_json() for k, v in self.by_source.items()}
+        return figures
 
 
 def evaluate(net: ActivityNet, clips: ClipSet) -> ActivityEvaluation:
@@ -285,7 +294,14 @@ def evaluate(net: ActivityNet, clips: ClipSet) -> ActivityEvaluation:
 
 
 def score(probabilities: NDArray[np.float64], records: Sequence[ClipRecord]) -> ActivityEvaluation:
-    """Accuracy per view clip and per interval (views fused) of (N, 3) class probabilities."""
+    """Accuracy per view clip and per interval (views fused) of (N, 3) class probabilities,
+    and per source of the clips if they come from more than one."""
+    sources = sorted({r.source for r in records})
+    by_source = {}
+    if len(sources) > 1:
+        for source in sources:
+            rows = [k for k, r in enumerate(records) if r.source == source]
+            by_source[source] = score(probabilities[rows], [records[k] for k in rows])
     views = Accuracy()
     for record, row in zip(records, probabilities, strict=True):
         views.add(record.label, LABELS[int(np.argmax(row))])
@@ -293,7 +309,7 @@ def score(probabilities: NDArray[np.float64], records: Sequence[ClipRecord]) -> 
     intervals = Accuracy()
     for key, row in fuse_views(probabilities, records).items():
         intervals.add(labels[key], LABELS[int(np.argmax(row))])
-    return ActivityEvaluation(views, intervals)
+    return ActivityEvaluation(views, intervals, by_source)
 
 
 def export_activity_onnx(net: ActivityNet, path: Path) -> None:

@@ -219,7 +219,10 @@ class PipelineCounts:
 class Crop:
     time: datetime
     image: NDArray[np.uint8]
-    """(CLIP_SIZE, CLIP_SIZE, 3) RGB."""
+    """(size, size, 3) RGB: ``CLIP_SIZE`` unless the pipeline cuts training crops."""
+    keypoints: NDArray[np.float32] | None = None
+    """(K, 3) the matched detection's keypoints in crop pixels (x, y, confidence): what KPGA's
+    attention is trained against when the pipeline's own clips become training data."""
 
 
 class CropBuffer:
@@ -270,11 +273,11 @@ def crane_crops(
     frames: Mapping[str, NDArray[np.uint8]],
     size: int = CLIP_SIZE,
     side_factor: float = SIDE_FACTOR,
-) -> dict[str, dict[str, NDArray[np.uint8]]]:
+) -> dict[str, dict[str, Crop]]:
     """Per crane, per camera: the crop around the box of the track the localizer gave it."""
     if step.assignment is None:
         return {}
-    out: dict[str, dict[str, NDArray[np.uint8]]] = {}
+    out: dict[str, dict[str, Crop]] = {}
     for crane, observations in step.assignment.observations.items():
         for observation in observations:
             camera = observation.camera_id
@@ -289,8 +292,25 @@ def crane_crops(
             if not all(map(math.isfinite, box)):
                 continue
             window = crop_window(box, side_factor)
-            out.setdefault(crane, {})[camera] = crop(image, window, size)
+            points = np.array(track.keypoints, dtype=np.float64)
+            points[:, :2] = window.to_crop(points[:, :2], size)
+            out.setdefault(crane, {})[camera] = Crop(
+                step.time, crop(image, window, size), points.astype(np.float32)
+            )
     return out
+
+
+def view_crops(
+    crops: Mapping[str, Sequence[Crop]],
+    min_view_frames: int = MIN_VIEW_FRAMES,
+    frames: int = CLIP_FRAMES,
+) -> dict[str, list[Crop]]:
+    """Per camera with at least ``min_view_frames`` crops, ``frames`` of them sampled evenly."""
+    return {
+        camera: [seen[int(p)] for p in sample_positions(len(seen), frames)]
+        for camera, seen in crops.items()
+        if len(seen) >= min_view_frames
+    }
 
 
 def view_clips(
@@ -299,12 +319,10 @@ def view_clips(
     frames: int = CLIP_FRAMES,
 ) -> dict[str, NDArray[np.uint8]]:
     """One (frames, S, S, 3) clip per camera with at least ``min_view_frames`` crops."""
-    clips = {}
-    for camera, seen in crops.items():
-        if len(seen) >= min_view_frames:
-            picked = sample_positions(len(seen), frames)
-            clips[camera] = np.stack([seen[int(p)].image for p in picked])
-    return clips
+    return {
+        camera: np.stack([c.image for c in picked])
+        for camera, picked in view_crops(crops, min_view_frames, frames).items()
+    }
 
 
 def observed_fact(
@@ -376,6 +394,10 @@ class SitePipeline:
     ``none`` and unemitted ones included: diagnostics."""
     keep_evidence: bool = True
     """Give each emitted fact's ``Decision`` its keyframes (two JPEG encodes per view)."""
+    crop_size: int = CLIP_SIZE
+    crop_side_factor: float = SIDE_FACTOR
+    """How crops are cut: the classifier's input unless the pipeline's own clips are being
+    kept as training data (``training.pipeline_clips``: the wider stored window)."""
 
     def __post_init__(self) -> None:
         self.proposals = ProposalTracker(self.site.thresholds.theta_mm)
@@ -408,9 +430,11 @@ class SitePipeline:
         self._frames = frames
 
         mark = time.perf_counter()
-        for crane, by_camera in crane_crops(perceived, frames).items():
-            for camera, image in by_camera.items():
-                self.crops.add(crane, camera, Crop(time_, image))
+        for crane, by_camera in crane_crops(
+            perceived, frames, self.crop_size, self.crop_side_factor
+        ).items():
+            for camera, item in by_camera.items():
+                self.crops.add(crane, camera, item)
         seconds.clips += time.perf_counter() - mark
 
         mark = time.perf_counter()

@@ -432,8 +432,7 @@ def _replay(
     progress: Callable[[int, float], None] | None,
 ) -> tuple[float, int]:
     """Every instant of the videos through the pipeline; (wall seconds, steps)."""
-    from workers.file_sources import VideoFileSource
-    from workers.synchroniser import Synchroniser
+    from workers.replay import replay_videos
 
     known = {c.id for c in site.cameras}
     strangers = sorted(v.stem for v in videos if v.stem not in known)
@@ -441,30 +440,10 @@ def _replay(
         raise EvaluateRunError(
             f"{run_dir / 'cameras'}: camera(s) {', '.join(strangers)} are not in its site.yaml"
         )
-    sources: list[VideoFileSource] = []
     try:
-        for video in videos:
-            sources.append(VideoFileSource.from_twin(video.stem, video))
-        period_s = 1.0 / site.cameras[0].fps
-        instants = iter(Synchroniser.replay(sources, realtime=False, period_s=period_s))
-        began, steps = time.perf_counter(), 0
-        while True:
-            mark = time.perf_counter()
-            instant = next(instants, None)
-            decode_s = time.perf_counter() - mark
-            if instant is None:
-                break
-            pipeline.step(instant.time, instant.frames, decode_s=decode_s)
-            steps += 1
-            if progress is not None:
-                progress(steps, steps * period_s)
-        pipeline.finish()
-        return time.perf_counter() - began, steps
+        return replay_videos(videos, 1.0 / site.cameras[0].fps, pipeline, progress)
     except SourceError as exc:
         raise EvaluateRunError(str(exc)) from exc
-    finally:
-        for source in sources:
-            source.close()
 
 
 def latency_rows(

@@ -1,7 +1,7 @@
 """``forgetrace train activity-*``: the activity classifier, from twin clips to ONNX.
 
     forgetrace train activity-data --out DIR [--seeds A-B] [--duration D] [--reuse RUN...]
-                                   [--train-runs RUN...]
+                                   [--train-runs RUN...] [--pipeline-clips POSE_MODEL]
     forgetrace train activity --data DIR [--out models/activity.onnx] [--variant V] ...
     forgetrace train activity-eval --data DIR [--model FILE] [--split test] [--json]
     forgetrace train activity-ablation --data DIR [--epochs N] [--json FILE]
@@ -19,6 +19,7 @@ or input (the message names it).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 import time
@@ -69,6 +70,16 @@ def register(commands: Any) -> None:
         metavar="RUN",
         help="more generated runs to cut for training, e.g. the pose dataset's days",
     )
+    data.add_argument(
+        "--pipeline-clips",
+        type=Path,
+        metavar="POSE_MODEL",
+        help="also cut every run the way the live pipeline does, with this pose model "
+        "(a pipeline-<run> shard of its proposals' clips, labelled from the truth)",
+    )
+    data.add_argument(
+        "--threads", type=positive_int, default=1, metavar="N", help="pose threads (1)"
+    )
     data.set_defaults(handler=run_activity_data)
 
     train = commands.add_parser("activity", help="train the activity classifier on clips")
@@ -115,12 +126,22 @@ def run_activity_data(args: argparse.Namespace) -> int:
     from sim.scenario import ScenarioError
     from training.activity_data import ActivityDataError
     from training.activity_runs import ActivityDataRecipe, build_activity_dataset
+    from training.pipeline_clips import extract_pipeline_clips
+    from workers.pose import PoseModelError
+    from workers.sources import SourceError
 
     given: dict[str, Any] = {}
     if args.seeds is not None:
         given["seeds"] = args.seeds
     if args.duration is not None:
         given["duration_s"] = args.duration
+    cut = None
+    if args.pipeline_clips is not None:
+        if not args.pipeline_clips.is_file():
+            return fail(f"--pipeline-clips {args.pipeline_clips}: no such pose model")
+        cut = functools.partial(
+            extract_pipeline_clips, pose_model=args.pipeline_clips, threads=args.threads, log=_log
+        )
     try:
         record = build_activity_dataset(
             ActivityDataRecipe(**given),
@@ -129,8 +150,9 @@ def run_activity_data(args: argparse.Namespace) -> int:
             reuse=args.reuse,
             extra_train=args.train_runs,
             log=_log,
+            pipeline_clips=cut,
         )
-    except (ValueError, ScenarioError, ActivityDataError) as exc:
+    except (ValueError, ScenarioError, ActivityDataError, PoseModelError, SourceError) as exc:
         return fail(str(exc))
     total = sum(sum(per.values()) for per in record["clips"].values())
     print(f"wrote {total} view clips of {len(record['runs'])} runs to {args.out}")
@@ -219,10 +241,13 @@ def run_activity_eval(args: argparse.Namespace) -> int:
         evaluation = evaluate_onnx(args.model, clips)
     except (ActivityDataError, ActivityModelError) as exc:
         return fail(str(exc))
+    figures = evaluation.to_json()
     if args.json:
-        print(json.dumps(evaluation.to_json(), indent=2))
+        print(json.dumps(figures, indent=2))
     else:
-        print(table([(f"{args.model.name} ({args.split})", evaluation.to_json())]))
+        rows = [(f"{args.model.name} ({args.split})", figures)]
+        rows += [(f"  {source} clips", f) for source, f in figures.get("by_source", {}).items()]
+        print(table(rows))
     return 0
 
 

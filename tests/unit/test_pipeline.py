@@ -424,9 +424,27 @@ def test_crane_crops_cut_each_assigned_camera_and_skip_a_camera_without_a_frame(
     crops = crane_crops(step, {"c1": frames["c1"]})
     assert list(crops) == [CRANE_ID]
     assert list(crops[CRANE_ID]) == ["c1"]
-    expected = crop(frames["c1"], crop_window(box_of("c1", 6), SIDE_FACTOR), CLIP_SIZE)
-    np.testing.assert_array_equal(crops[CRANE_ID]["c1"], expected)
+    window = crop_window(box_of("c1", 6), SIDE_FACTOR)
+    cut = crops[CRANE_ID]["c1"]
+    assert cut.time == at(6)
+    np.testing.assert_array_equal(cut.image, crop(frames["c1"], window, CLIP_SIZE))
     assert crane_crops(PerceptionStep(at(6), {}, {}, [], None), frames) == {}
+
+
+def test_a_crops_keypoints_are_the_tracks_in_crop_pixels() -> None:
+    front = ScriptedFront(stop_and_go())
+    frames = {c: image(c, 6) for c in ("c1", "c2", "c3")}
+    step = front.step(at(6), frames)
+    track = next(t for t in step.tracks["c1"])
+    for size in (CLIP_SIZE, 80):
+        cut = crane_crops(step, frames, size=size, side_factor=2.5)[CRANE_ID]["c1"]
+        window = crop_window(box_of("c1", 6), 2.5)
+        assert cut.image.shape == (size, size, 3)
+        assert cut.keypoints is not None
+        np.testing.assert_allclose(
+            cut.keypoints[:, :2], window.to_crop(track.keypoints[:, :2], size), atol=1e-4
+        )
+        np.testing.assert_allclose(cut.keypoints[:, 2], track.keypoints[:, 2], atol=1e-6)
 
 
 @pytest.mark.parametrize(
