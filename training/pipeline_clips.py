@@ -136,7 +136,7 @@ def extract_pipeline_clips(
         if label is None:
             ambiguous += 1
             return
-        seen = pipeline.crops.between(proposal.crane, proposal.start, proposal.end)
+        seen = pipeline.proposal_crops(proposal)
         picked = view_crops(seen, pipeline.min_view_frames)
         for camera in views:
             crops = picked[camera]

@@ -13,7 +13,9 @@ Paper section 3.2 end to end, one time step at a time (DESIGN.md, "The data flow
    release becomes an ``ActivityObserved`` fact at t_act (``representative_time``, eq. 5) with
    the coordinates of the fix at t_act and the fused probability as confidence. A crane hidden
    for a stretch of its stop (``Proposal.longest_hidden``: reaching into a furnace) handled
-   while hidden: t_act is then the middle of that stretch (``observed_fact``).
+   while hidden: t_act is then the middle of that stretch (``observed_fact``). The crops taken
+   at a proposal's outliers (one-view sightings elsewhere that were not the crane,
+   ``Proposal.outliers``) are no part of its clips.
 
 The handling gate: a grasp or a release lowers the gripper to the workpiece, so a crane that
 stands with its gripper high (a loaded crane waiting at travel height, a parked one) is not
@@ -446,9 +448,7 @@ class SitePipeline:
         closed: list[Proposal] = []
         grown: list[str] = []
         for position in perceived.positions:
-            proposal = self.proposals.update(position)
-            if proposal is not None:
-                closed.append(proposal)
+            closed.extend(self.proposals.update(position))
             if position.quality != "predicted":
                 self._last_fix[position.crane] = position.time
                 grown.append(position.crane)
@@ -529,6 +529,18 @@ class SitePipeline:
         self.counts.streamed += 1
         return self._emit(run, decision, cameras, now, began, clip_s, classification_s, True)
 
+    def proposal_crops(self, proposal: Proposal) -> dict[str, list[Crop]]:
+        """Each camera's crops of the proposal's crane over its interval, but those of its
+        outliers (``Proposal.outliers``: what was seen then was not this crane)."""
+        found = self.crops.between(proposal.crane, proposal.start, proposal.end)
+        if not proposal.outliers:
+            return found
+        aside = set(proposal.outliers)
+        kept = {
+            camera: [c for c in crops if c.time not in aside] for camera, crops in found.items()
+        }
+        return {camera: crops for camera, crops in kept.items() if crops}
+
     def _lowered(self, proposal: Proposal) -> bool:
         """Whether the gripper may have come down to handle (module docstring, the gate)."""
         limit = self.site.thresholds.handling_height_mm
@@ -542,8 +554,7 @@ class SitePipeline:
         self, proposal: Proposal
     ) -> tuple[ActivityDecision, tuple[str, ...], float, float] | None:
         mark = time.perf_counter()
-        crops = self.crops.between(proposal.crane, proposal.start, proposal.end)
-        clips = view_clips(crops, self.min_view_frames)
+        clips = view_clips(self.proposal_crops(proposal), self.min_view_frames)
         clip_s = time.perf_counter() - mark
         self.seconds.clips += clip_s
         if not clips:

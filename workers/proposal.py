@@ -19,6 +19,21 @@ real fix. A run of a single fix is no interval and is dropped. ``open_run(crane)
 run still growing, for recognition that classifies before the crane moves again;
 ``close_all()`` ends every run (end of stream).
 
+A one-view fix far away while the crane is hidden does not end its run at once. While a crane
+is inside a furnace, the pose model may see a weak false crane where it parks (its parking
+place is empty) and the localizer may give it to the hidden crane; on the twin's handling-201
+day that ended three of crane-1's furnace releases. So when a run's crane has been hidden
+longer than ``max_gap_s`` and its next fix is a ``single_view`` one further than
+``reappear_mm``, the run is suspended, and the fixes elsewhere collect in a tentative run:
+
+- if the crane reappears within ``reappear_mm`` of where it vanished, within
+  ``max_occlusion_s``, the fixes elsewhere were not the crane: they become the run's
+  ``outliers`` (their crops are no clip of it) and the run goes on;
+- at a ``multi_view`` fix elsewhere, or once ``max_occlusion_s`` has passed, the crane really
+  left: the suspended run is finalized, and the tentative run is the crane's run.
+
+A suspended run closes at most ``max_occlusion_s`` late, and only when it ended hidden.
+
 Pure: no I/O, no clock; times come from the telemetry.
 """
 
@@ -62,6 +77,9 @@ class Proposal:
     hidden: tuple[tuple[datetime, datetime], ...] = ()
     """The stretches over which the crane was hidden longer than ``max_gap_s`` and reappeared
     where it vanished (the last fix before, the first after), in time order."""
+    outliers: tuple[datetime, ...] = ()
+    """Times of fixes left out: seen far away while the crane was hidden, before it came back
+    (module docstring). Nothing of the crane was seen at those times."""
 
     @property
     def longest_hidden(self) -> tuple[datetime, datetime] | None:
@@ -79,10 +97,22 @@ class Proposal:
 class _Run:
     fixes: list[CranePosition] = field(default_factory=list)
     hidden: list[tuple[datetime, datetime]] = field(default_factory=list)
+    outliers: list[datetime] = field(default_factory=list)
 
     @property
     def last(self) -> CranePosition:
         return self.fixes[-1]
+
+
+@dataclass
+class _Suspended:
+    """A run whose hidden crane was seen far away by one view (module docstring)."""
+
+    run: _Run
+    tentative: _Run
+    """The fixes elsewhere since, as a run of their own."""
+    closed: list[Proposal] = field(default_factory=list)
+    """Tentative runs already ended: proposals only if the crane really left."""
 
 
 class ProposalTracker:
@@ -108,10 +138,11 @@ class ProposalTracker:
         self.max_occlusion_s = max(max_occlusion_s, max_gap_s)
         self.reappear_mm = reappear_mm
         self._runs: dict[str, _Run] = {}
+        self._suspended: dict[str, _Suspended] = {}
         self._latest: dict[str, datetime] = {}
 
-    def update(self, position: CranePosition) -> Proposal | None:
-        """Take the crane's next fix; the proposal it finalizes, if any."""
+    def update(self, position: CranePosition) -> tuple[Proposal, ...]:
+        """Take the crane's next fix; the proposals it finalizes (usually none or one)."""
         crane, now = position.crane, position.time
         latest = self._latest.get(crane)
         if latest is not None and now <= latest:
@@ -120,35 +151,117 @@ class ProposalTracker:
             )
         self._latest[crane] = now
         if position.quality == "predicted":
-            return None
+            return ()
+        suspended = self._suspended.get(crane)
+        if suspended is not None:
+            return self._while_suspended(crane, suspended, position)
         run = self._runs.get(crane)
         if run is None:
             self._runs[crane] = _Run([position])
-            return None
-        gap = (now - run.last.time).total_seconds()
-        step = math.hypot(position.x - run.last.x, position.y - run.last.y)
+            return ()
+        if self._suspends(run, position):
+            self._suspended[crane] = _Suspended(run, _Run([position]))
+            del self._runs[crane]
+            return ()
+        closed = self._extend(run, position)
+        if closed is None:
+            return ()
+        self._runs[crane] = _Run([position])
+        finished = _finished(crane, closed)
+        return () if finished is None else (finished,)
+
+    def _extend(self, run: _Run, position: CranePosition) -> _Run | None:
+        """Add ``position`` to ``run`` if the crane stayed (eq. 4, or came back after hiding);
+        else leave the run as it was and return it: it has ended."""
+        gap = (position.time - run.last.time).total_seconds()
+        step = _distance(position, run.last)
         stays = step <= self.theta_mm if gap <= self.max_gap_s else step <= self.reappear_mm
         if stays and gap <= self.max_occlusion_s:
             if gap > self.max_gap_s:
-                run.hidden.append((run.last.time, now))
+                run.hidden.append((run.last.time, position.time))
             run.fixes.append(position)
             return None
-        self._runs[crane] = _Run([position])
-        return _finished(crane, run)
+        return run
+
+    def _suspends(self, run: _Run, position: CranePosition) -> bool:
+        """Whether a one-view fix far off, after the crane was hidden, suspends its run."""
+        gap = (position.time - run.last.time).total_seconds()
+        return (
+            position.quality == "single_view"
+            and self.max_gap_s < gap <= self.max_occlusion_s
+            and _distance(position, run.last) > self.reappear_mm
+        )
+
+    def _while_suspended(
+        self, crane: str, suspended: _Suspended, position: CranePosition
+    ) -> tuple[Proposal, ...]:
+        vanished = suspended.run.last
+        away_s = (position.time - vanished.time).total_seconds()
+        if away_s <= self.max_occlusion_s and _distance(position, vanished) <= self.reappear_mm:
+            # back where it vanished: what was seen elsewhere was not this crane
+            run = suspended.run
+            run.outliers.extend(f.time for p in suspended.closed for f in p.fixes)
+            run.outliers.extend(f.time for f in suspended.tentative.fixes)
+            run.hidden.append((vanished.time, position.time))
+            run.fixes.append(position)
+            self._runs[crane] = run
+            del self._suspended[crane]
+            return ()
+        tentative = suspended.tentative
+        ended = self._extend(tentative, position)
+        if ended is not None:
+            suspended.tentative = _Run([position])
+            if (done := _finished(crane, ended)) is not None:
+                suspended.closed.append(done)
+        if position.quality != "multi_view" and away_s <= self.max_occlusion_s:
+            return ()
+        # it really left: the run it vanished from is over
+        del self._suspended[crane]
+        self._runs[crane] = suspended.tentative
+        first = _finished(crane, suspended.run)
+        return tuple(p for p in (first, *suspended.closed) if p is not None)
 
     def open_run(self, crane: str) -> Proposal | None:
-        """The crane's run still growing (two fixes or more), as a proposal so far."""
-        run = self._runs.get(crane)
-        return None if run is None else _finished(crane, run)
+        """The crane's run still growing (two fixes or more), as a proposal so far; while it is
+        suspended, the run it may come back to, with the fixes elsewhere as outliers."""
+        suspended = self._suspended.get(crane)
+        if suspended is not None:
+            run = suspended.run
+            aside = [f.time for p in suspended.closed for f in p.fixes]
+            aside += [f.time for f in suspended.tentative.fixes]
+            return _finished(crane, _Run(run.fixes, run.hidden, run.outliers + aside))
+        current = self._runs.get(crane)
+        return None if current is None else _finished(crane, current)
 
     def close_all(self) -> list[Proposal]:
-        """End every run (the stream is over); the proposals they make, by crane."""
-        closed = [_finished(crane, run) for crane, run in sorted(self._runs.items())]
+        """End every run (the stream is over); the proposals they make, by crane. A suspended
+        run ends as if its crane had left."""
+        closed: list[Proposal | None] = []
+        for crane in sorted(set(self._runs) | set(self._suspended)):
+            suspended = self._suspended.get(crane)
+            if suspended is not None:
+                closed.append(_finished(crane, suspended.run))
+                closed.extend(suspended.closed)
+                closed.append(_finished(crane, suspended.tentative))
+            else:
+                closed.append(_finished(crane, self._runs[crane]))
         self._runs.clear()
+        self._suspended.clear()
         return [p for p in closed if p is not None]
+
+
+def _distance(a: CranePosition, b: CranePosition) -> float:
+    return math.hypot(a.x - b.x, a.y - b.y)
 
 
 def _finished(crane: str, run: _Run) -> Proposal | None:
     if len(run.fixes) < 2:
         return None
-    return Proposal(crane, run.fixes[0].time, run.last.time, tuple(run.fixes), tuple(run.hidden))
+    return Proposal(
+        crane,
+        run.fixes[0].time,
+        run.last.time,
+        tuple(run.fixes),
+        tuple(run.hidden),
+        tuple(run.outliers),
+    )

@@ -38,6 +38,7 @@ from workers.pipeline import (
     observed_fact,
     view_clips,
 )
+from workers.proposal import Proposal
 from workers.sinks import CollectingSink, EmitterSink, StoreSink
 from workers.tracking import Track
 
@@ -353,6 +354,19 @@ def test_the_observer_is_told_of_every_classification_none_included() -> None:
         pipeline.step(at(k), {c: image(c, k) for c in ("c1", "c2", "c3")})
     assert told == [(CRANE_ID, "none", ("c1", "c3"))]
     assert sink.facts == []
+
+
+def test_a_proposals_clip_leaves_out_the_crops_of_its_outliers() -> None:
+    pipeline = SitePipeline(SITE, ScriptedFront(stop_and_go()), FakeClassifier(), CollectingSink())
+    blank = np.zeros((CLIP_SIZE, CLIP_SIZE, 3), np.uint8)
+    for k in range(6):
+        pipeline.crops.add(CRANE_ID, "c1", Crop(at(k), blank))
+    pipeline.crops.add(CRANE_ID, "c2", Crop(at(3), blank))
+    # at 3 and 4 what c1 and c2 took for the crane was not it (Proposal.outliers)
+    proposal = Proposal(CRANE_ID, at(0), at(5), (), (), (at(3), at(4)))
+    kept = pipeline.proposal_crops(proposal)
+    assert [c.time for c in kept["c1"]] == [at(0), at(1), at(2), at(5)]
+    assert "c2" not in kept
 
 
 def test_telemetry_goes_to_the_sink_every_step() -> None:

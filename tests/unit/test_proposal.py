@@ -32,7 +32,7 @@ def fix(
 def test_a_stop_between_two_moves_is_one_proposal_finalized_by_the_first_move() -> None:
     tracker = ProposalTracker(THETA)
     xs = [0, 2000, 4000, 5000, 5300, 5100, 5400, 5200, 7000, 9000]  # stands from t=3 to t=7
-    closed = [p for t, x in enumerate(xs) if (p := tracker.update(fix(t, x))) is not None]
+    closed = [p for t, x in enumerate(xs) for p in tracker.update(fix(t, x))]
     assert len(closed) == 1
     (stop,) = closed
     assert stop.crane == "crane-1"
@@ -45,7 +45,7 @@ def test_a_stop_between_two_moves_is_one_proposal_finalized_by_the_first_move() 
 def test_a_step_of_exactly_theta_stays_in_the_run() -> None:
     tracker = ProposalTracker(THETA)
     for t, x in enumerate([0.0, THETA, 2 * THETA]):
-        assert tracker.update(fix(t, x)) is None
+        assert tracker.update(fix(t, x)) == ()
     still = tracker.open_run("crane-1")
     assert still is not None
     assert len(still.fixes) == 3
@@ -54,9 +54,8 @@ def test_a_step_of_exactly_theta_stays_in_the_run() -> None:
 def test_the_hoist_moving_does_not_break_a_stop() -> None:
     tracker = ProposalTracker(THETA)
     for t, z in enumerate([1800.0, 900.0, 200.0, 900.0, 1800.0]):  # lowered to grasp, raised
-        assert tracker.update(fix(t, 5000.0, z=z)) is None
-    closed = tracker.update(fix(5, 8000.0))
-    assert closed is not None
+        assert tracker.update(fix(t, 5000.0, z=z)) == ()
+    (closed,) = tracker.update(fix(5, 8000.0))
     assert len(closed.fixes) == 5
 
 
@@ -65,10 +64,9 @@ def test_predicted_fixes_neither_extend_nor_break_a_run_and_a_long_gap_ends_it()
     tracker.update(fix(0, 5000))
     tracker.update(fix(1, 5100))
     for t in (2, 3, 4, 5):
-        assert tracker.update(fix(t, 5100, quality="predicted")) is None
+        assert tracker.update(fix(t, 5100, quality="predicted")) == ()
     # 5 s after the last real fix, and 3 m away: it drove off while unseen; the run has ended
-    closed = tracker.update(fix(6, 8100))
-    assert closed is not None
+    (closed,) = tracker.update(fix(6, 8100))
     assert closed.end == T0 + timedelta(seconds=1)
     assert [f.x for f in closed.fixes] == [5000, 5100]
     assert closed.hidden == ()
@@ -80,14 +78,13 @@ def test_a_crane_hidden_at_its_stop_that_reappears_where_it_vanished_stays_in_on
     tracker = ProposalTracker(THETA)
     ys = [15800, 16300, 16800, 17300, 17800]
     for t, y in enumerate(ys):
-        assert tracker.update(fix(t, 27000, y)) is None
+        assert tracker.update(fix(t, 27000, y)) == ()
     for t in range(5, 10):
-        assert tracker.update(fix(t, 27000, 17800, quality="predicted")) is None
+        assert tracker.update(fix(t, 27000, 17800, quality="predicted")) == ()
     back = [(40, 17000), (41, 16500), (42, 16000), (43, 15800)]
     for t, y in back:
-        assert tracker.update(fix(t, 27000, y)) is None
-    closed = tracker.update(fix(44, 29000, 15000))  # drives off
-    assert closed is not None
+        assert tracker.update(fix(t, 27000, y)) == ()
+    (closed,) = tracker.update(fix(44, 29000, 15000))  # drives off
     assert (closed.start, closed.end) == (T0, T0 + timedelta(seconds=43))
     assert len(closed.fixes) == 9
     hidden = (T0 + timedelta(seconds=4), T0 + timedelta(seconds=40))
@@ -111,9 +108,8 @@ def test_a_hidden_crane_stays_in_its_run_only_if_it_reappears_near_and_soon(
     tracker.update(fix(0, 27000))
     tracker.update(fix(1, 27000))
     closed = tracker.update(fix(1 + gap_s, reappears_at))
-    assert (closed is None) == one_run
-    if closed is not None:
-        assert closed.hidden == ()
+    assert (closed == ()) == one_run
+    assert all(p.hidden == () for p in closed)
 
 
 def test_cranes_are_tracked_apart_and_the_end_of_the_stream_closes_every_run() -> None:
@@ -145,3 +141,99 @@ def test_telemetry_out_of_order_is_refused_naming_the_crane() -> None:
 def test_a_threshold_that_is_not_positive_is_refused(bad: dict[str, float]) -> None:
     with pytest.raises(ValueError, match="must be positive"):
         ProposalTracker(**bad)
+
+
+def reach_into_a_furnace(tracker: ProposalTracker) -> None:
+    """crane-1 stands at a furnace door (t 0-4), then is hidden inside from t = 5."""
+    for t, y in enumerate([15800, 16300, 16800, 17300, 17800]):
+        tracker.update(fix(t, 27000, y))
+
+
+def test_a_far_one_view_sighting_of_a_hidden_crane_is_set_aside_when_it_comes_back() -> None:
+    # inside the furnace; a weak false crane where it parks, 30 m off, is given to it by one view
+    tracker = ProposalTracker(THETA)
+    reach_into_a_furnace(tracker)
+    for t in (20, 21, 24):
+        assert tracker.update(fix(t, 57000, 8500, quality="single_view")) == ()
+    suspended = tracker.open_run("crane-1")
+    assert suspended is not None
+    assert suspended.outliers == tuple(T0 + timedelta(seconds=t) for t in (20, 21, 24))
+    assert tracker.update(fix(40, 27000, 17000)) == ()  # comes out where it went in
+    (closed,) = tracker.update(fix(45, 31000, 15000))  # drives off
+    assert (closed.start, closed.end) == (T0, T0 + timedelta(seconds=40))
+    assert [f.time for f in closed.fixes][-1] == T0 + timedelta(seconds=40)
+    assert closed.outliers == tuple(T0 + timedelta(seconds=t) for t in (20, 21, 24))
+    assert closed.hidden == ((T0 + timedelta(seconds=4), T0 + timedelta(seconds=40)),)
+
+
+def test_a_crane_confirmed_elsewhere_by_two_views_ends_its_suspended_run() -> None:
+    tracker = ProposalTracker(THETA)
+    reach_into_a_furnace(tracker)
+    assert tracker.update(fix(20, 57000, 8500, quality="single_view")) == ()
+    assert tracker.update(fix(21, 57100, 8500, quality="single_view")) == ()
+    (ended,) = tracker.update(fix(22, 57000, 8600))  # multi-view: it is really there
+    assert (ended.start, ended.end) == (T0, T0 + timedelta(seconds=4))
+    assert ended.outliers == ()
+    now = tracker.open_run("crane-1")
+    assert now is not None
+    assert [f.time for f in now.fixes] == [T0 + timedelta(seconds=t) for t in (20, 21, 22)]
+
+
+def test_a_suspended_run_ends_once_the_crane_has_been_away_longer_than_an_occlusion() -> None:
+    tracker = ProposalTracker(THETA)
+    reach_into_a_furnace(tracker)
+    late = 4 + MAX_OCCLUSION_S
+    assert tracker.update(fix(20, 57000, 8500, quality="single_view")) == ()
+    assert tracker.update(fix(late, 57000, 8500, quality="single_view")) == ()
+    (ended,) = tracker.update(fix(late + 1, 57000, 8500, quality="single_view"))
+    assert ended.end == T0 + timedelta(seconds=4)
+    # nor can it come back to that run any more: going back ends the stand it made elsewhere
+    (elsewhere,) = tracker.update(fix(late + 2, 27000, 17000))
+    assert elsewhere.start == T0 + timedelta(seconds=20)
+    assert elsewhere.outliers == ()
+
+
+def test_a_stand_seen_elsewhere_while_suspended_counts_only_if_the_crane_left() -> None:
+    left = ProposalTracker(THETA)
+    reach_into_a_furnace(left)
+    for t in (20, 21, 22):
+        left.update(fix(t, 57000, 8500, quality="single_view"))
+    assert left.update(fix(23, 50000, 8500, quality="single_view")) == ()  # moves on
+    proposals = left.update(fix(24, 45000, 8500))  # two views confirm it
+    assert [(p.start, p.end) for p in proposals] == [
+        (T0, T0 + timedelta(seconds=4)),
+        (T0 + timedelta(seconds=20), T0 + timedelta(seconds=22)),
+    ]
+
+    back = ProposalTracker(THETA)
+    reach_into_a_furnace(back)
+    for t in (20, 21, 22):
+        back.update(fix(t, 57000, 8500, quality="single_view"))
+    back.update(fix(23, 50000, 8500, quality="single_view"))
+    assert back.update(fix(40, 27000, 17000)) == ()
+    (closed,) = back.close_all()
+    assert closed.outliers == tuple(T0 + timedelta(seconds=t) for t in (20, 21, 22, 23))
+
+
+def test_a_far_multi_view_fix_or_a_near_hidden_gap_ends_or_keeps_the_run_as_before() -> None:
+    multi = ProposalTracker(THETA)
+    reach_into_a_furnace(multi)
+    (ended,) = multi.update(fix(20, 57000, 8500))
+    assert ended.end == T0 + timedelta(seconds=4)
+    brief = ProposalTracker(THETA)  # seen again within max_gap_s: eq. 4 as always
+    reach_into_a_furnace(brief)
+    (ended,) = brief.update(fix(6, 57000, 8500, quality="single_view"))
+    assert ended.end == T0 + timedelta(seconds=4)
+
+
+def test_the_end_of_the_stream_closes_a_suspended_run_and_what_was_seen_elsewhere() -> None:
+    tracker = ProposalTracker(THETA)
+    reach_into_a_furnace(tracker)
+    for t in (20, 21):
+        tracker.update(fix(t, 57000, 8500, quality="single_view"))
+    closed = tracker.close_all()
+    assert [(p.start, p.end) for p in closed] == [
+        (T0, T0 + timedelta(seconds=4)),
+        (T0 + timedelta(seconds=20), T0 + timedelta(seconds=21)),
+    ]
+    assert tracker.open_run("crane-1") is None
