@@ -63,6 +63,10 @@ class FloorPlan(_SiteModel):
 
 
 RegionKind = Literal["yard", "furnace", "forging", "exit"]
+REACH_MM = 2000.0
+"""How far before a furnace, the forging station or the exit a crane stands when it reaches into
+it: it stops before the door and reaches in with its trolley (on the twin the bridge stops 1.2 m
+before the door line)."""
 
 
 class Region(_SiteModel):
@@ -97,6 +101,15 @@ class Region(_SiteModel):
             _segment_distance(x, y, *a, *b)
             for a, b in zip(corners, [*corners[1:], *corners[:1]], strict=True)
         )
+
+    def reach_point(self, bridge_x: float) -> tuple[float, float]:
+        """Where a crane at ``bridge_x`` handles inside the region when it reaches in with its
+        trolley (along y, across the rails): at its bridge's x, kept within the region's width,
+        half way through the region's depth. Cameras see only a furnace's door; this is the
+        best guess at where inside the piece lies."""
+        xs = [x for x, _ in self.polygon]
+        ys = [y for _, y in self.polygon]
+        return min(max(bridge_x, min(xs)), max(xs)), (min(ys) + max(ys)) / 2
 
 
 class Camera(_SiteModel):
@@ -306,6 +319,17 @@ class Site(_SiteModel):
                     f"door {door.id!r} names no furnace region: {door.furnace!r}",
                 )
         return self
+
+    def reached_into(self, x: float, y: float) -> Region | None:
+        """The furnace, forging station or exit a crane standing at (x, y) can reach into: the
+        nearest within ``REACH_MM`` (the one containing it first), if any."""
+        near = [
+            (region.distance_mm(x, y), region.name, region)
+            for region in self.regions
+            if region.kind != "yard"
+        ]
+        within = [entry for entry in near if entry[0] <= REACH_MM]
+        return min(within, key=lambda entry: entry[:2])[2] if within else None
 
     def region_at(self, x: float, y: float) -> Region | None:
         """The smallest region containing (x, y), so a furnace inside the yard wins over it."""

@@ -26,8 +26,8 @@ one, or a later one seen while in Error) at point p, with the classifier's confi
 mm from where the crane took it (delta, Algorithm 1's grasp radius, is the error the site
 tolerates). For a workpiece lying in a furnace, the forging station or the exit, d is the
 distance to that region, less ``REACH_MM`` (0 inside it or within reach): the cameras see only
-a furnace's door, so a piece released into one is recorded where its crane was last seen going
-in, metres from where it lies, and a crane that takes it out stands before the door. F and M
+a furnace's door, so where a piece lies inside is a guess (``Region.reach_point``), and a crane
+that takes it out is seen standing before the door, metres from it. F and M
 split a wrong label between "it was no handling at all" and "grasp and release swapped"; R
 discounts ``missed-release``, which puts W0 right but leaves the crane Idle while it holds what
 it just grasped (the FSM has no single command for "put W0 down there and hold W", so the
@@ -54,7 +54,7 @@ from typing import Literal, TypeAlias
 
 from backend.domain.events import ActivityObserved, CraneFailed, CranePosition, CraneRecovered, Fact
 from backend.domain.fsm import check
-from backend.domain.site import Site, Thresholds
+from backend.domain.site import REACH_MM, Site, Thresholds
 from backend.domain.state import ShopState
 from backend.domain.timestamps import format_time
 
@@ -80,10 +80,6 @@ MISSED_RELEASE_DISCOUNT = 0.5
 """R: ``missed-release`` is only half the correction (the crane is left Idle, not Holding)."""
 PUT_DOWN_WEIGHT = 0.3
 """P: after a manual Fail, that the operator failed it because it set its workpiece down."""
-REACH_MM = 2000.0
-"""How far before a furnace, the forging station or the exit a crane stands when it takes a
-piece out of it: it stops before the door and reaches in with its trolley (on the twin the
-bridge stops 1.2 m before the door line)."""
 CANDIDATE_WORKPIECES = 3
 """How many nearest workpieces a grasp hypothesis offers."""
 MIN_STOP_S = 3.0

@@ -245,6 +245,27 @@ def test_a_crane_hidden_at_its_stop_handled_in_the_middle_of_the_stretch_it_was_
     assert fact.id == keyed_event_id(SITE.name, CRANE_ID, "ActivityObserved", fact.time)
 
 
+def test_a_crane_hidden_before_a_furnace_handled_inside_it_half_way_through_its_depth() -> None:
+    site = default_site()  # furnace-3: x 23.3-34.4 m, y 17-22.8 m
+    seen = [(0, 15800.0), (1, 16300.0), (2, 16800.0), (40, 16600.0), (41, 16000.0)]
+    fixes = [
+        CranePosition(time=at(k), crane=CRANE_ID, x=27000.0, y=y, z=1800.0, quality="single_view")
+        for k, y in seen
+    ]
+    fused = {"grasp": 0.05, "release": 0.9, "none": 0.05}
+    decision = ActivityDecision("release", 0.9, fused, (fused,))
+    fact = observed_fact(site.name, CRANE_ID, fixes, decision, (at(2), at(40)), site)
+    assert (fact.x, fact.y) == (27000.0, 19900.0)
+    region = site.region_at(fact.x, fact.y)
+    assert region is not None
+    assert region.name == "furnace-3"
+    # seen the whole time, it handled where it was seen, before the door
+    assert observed_fact(site.name, CRANE_ID, fixes, decision, None, site).y < 17000.0
+    # hidden in the middle of the yard, nothing to reach into: where it was last seen
+    yard = [f.model_copy(update={"y": f.y - 8000.0}) for f in fixes]
+    assert observed_fact(site.name, CRANE_ID, yard, decision, (at(2), at(40)), site).y == 8800.0
+
+
 def test_the_same_input_gives_the_same_facts_with_the_same_ids() -> None:
     first = [f.to_json() for f, _ in run(stop_and_go())[1].facts]
     second = [f.to_json() for f, _ in run(stop_and_go())[1].facts]

@@ -226,6 +226,29 @@ def test_a_regions_distance_is_zero_inside_and_to_its_nearest_edge_outside(
     assert furnace.distance_mm(x, y) == pytest.approx(distance)
 
 
+@pytest.mark.parametrize(
+    ("x", "y", "reached"),
+    [
+        (28_000.0, 15_500.0, "furnace-3"),  # 1.5 m before its door
+        (28_000.0, 14_900.0, None),  # 2.1 m before it: out of reach
+        (35_000.0, 16_500.0, "furnace-4"),  # before the gap, nearer furnace-4's corner
+        (60_000.0, 13_000.0, "forging"),  # inside the forging station
+        (30_000.0, 8_000.0, None),  # the middle of the yard
+    ],
+)
+def test_a_crane_reaches_into_the_nearest_furnace_station_or_exit_within_reach(
+    x: float, y: float, reached: str | None
+) -> None:
+    region = default_site().reached_into(x, y)
+    assert (region.name if region is not None else None) == reached
+
+
+def test_a_reach_point_is_at_the_bridge_half_way_in_and_within_the_region() -> None:
+    (furnace,) = (r for r in default_site().regions if r.name == "furnace-3")  # x 23.3-34.4 m
+    assert furnace.reach_point(28_000.0) == (28_000.0, 19_900.0)
+    assert furnace.reach_point(35_000.0) == (34_400.0, 19_900.0)
+
+
 def test_region_at_prefers_the_smaller_region_whatever_the_order() -> None:
     reordered = edited(
         "  - {name: yard, kind: yard, polygon: [[0, 0], [10000, 0], [10000, 5000], [0, 5000]]}\n",
