@@ -4,12 +4,14 @@
 from __future__ import annotations
 
 from datetime import UTC, datetime, timedelta
+from pathlib import Path
 
 import numpy as np
+import pytest
 
-from training.activity_data import ClipRecord
+from training.activity_data import ActivityDataError, ClipRecord
 from training.activity_train import score
-from training.pipeline_clips import Handling, label_of
+from training.pipeline_clips import Handling, extract_pipeline_clips, label_of, true_handlings
 from workers.proposal import Proposal
 
 T0 = datetime(2024, 10, 1, 6, 0, tzinfo=UTC)
@@ -64,3 +66,13 @@ def test_clips_of_one_interval_cut_two_ways_are_scored_apart() -> None:
     assert figures["by_source"]["truth"]["intervals"]["overall"] == 1.0
     assert figures["by_source"]["pipeline"]["intervals"]["overall"] == 0.0
     assert "by_source" not in score(probabilities[:2], records[:2]).to_json()
+
+
+def test_a_run_without_videos_or_readable_truth_is_named(tmp_path: Path) -> None:
+    run = tmp_path / "paper-9"
+    (run / "truth").mkdir(parents=True)
+    with pytest.raises(ActivityDataError, match=r"paper-9/cameras: no camera videos"):
+        list(extract_pipeline_clips(run, Path("models/pose.onnx")))
+    (run / "truth" / "events.jsonl").write_text('{"type": "Grasp"}\n', encoding="utf-8")
+    with pytest.raises(ActivityDataError, match=r"events\.jsonl: cannot read the true events"):
+        true_handlings(run)
