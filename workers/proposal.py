@@ -8,7 +8,8 @@ floorplan (the paper's s); the hoist moving up and down while the crane stands i
 itself, not a move.
 
 ``ProposalTracker.update(position)`` takes each crane's ``CranePosition`` telemetry in time
-order and returns the proposal it closes, if any. Only fixes seen by a camera count:
+order and returns the proposals it closes (none or one; more only when a suspended run, below,
+ends). Only fixes seen by a camera count:
 ``predicted`` positions (the last fix repeated while no camera sees the crane) are evidence of
 nothing, so they neither extend nor break a run. After longer than ``max_gap_s`` (``MAX_GAP_S``)
 without a real fix, the run goes on only if the crane reappears within ``reappear_mm``
@@ -30,7 +31,8 @@ longer than ``max_gap_s`` and its next fix is a ``single_view`` one further than
   ``max_occlusion_s``, the fixes elsewhere were not the crane: they become the run's
   ``outliers`` (their crops are no clip of it) and the run goes on;
 - at a ``multi_view`` fix elsewhere, or once ``max_occlusion_s`` has passed, the crane really
-  left: the suspended run is finalized, and the tentative run is the crane's run.
+  left: the suspended run is finalized, with any stand the tentative fixes made meanwhile, and
+  the tentative run is the crane's run.
 
 A suspended run closes at most ``max_occlusion_s`` late, and only when it ended hidden.
 
