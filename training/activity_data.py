@@ -231,9 +231,6 @@ class ClipSet:
     def __len__(self) -> int:
         return len(self.labels)
 
-    def sources(self) -> list[str]:
-        return sorted({r.source for r in self.records})
-
 
 def has_split(dataset: Path, split: str) -> bool:
     """Whether ``dataset.json`` puts any run in ``split`` (False for an unreadable manifest)."""

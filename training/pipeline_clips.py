@@ -26,7 +26,6 @@ stand) is left out: no single label is right for it.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta
@@ -36,7 +35,8 @@ from typing import Final
 import numpy as np
 from numpy.typing import NDArray
 
-from backend.domain.timestamps import format_time, parse_time
+from backend.domain.events import BadEvent, iter_jsonl, parse_derived
+from backend.domain.timestamps import format_time
 from training.activity_data import ActivityDataError, ClipRecord, ViewClip
 from workers.activity import ActivityDecision
 from workers.clips import STORED_SIDE_FACTOR, STORED_SIZE
@@ -57,19 +57,21 @@ class Handling:
 
 
 def true_handlings(run_dir: Path) -> list[Handling]:
-    """The run's grasps and releases from ``truth/events.jsonl``."""
+    """The run's grasps and releases from ``truth/events.jsonl`` (the truth's derived events,
+    read as ``forgetrace evaluate`` reads them)."""
     path = run_dir / "truth" / "events.jsonl"
     found = []
     try:
-        for line in path.read_text(encoding="utf-8").splitlines():
-            if not line.strip():
-                continue
-            event = json.loads(line)
-            if event["type"] in ("Grasp", "Release"):
-                found.append(
-                    Handling(event["crane"], event["type"].lower(), parse_time(event["time"]))
-                )
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+        for number, obj in iter_jsonl(path.read_text(encoding="utf-8").splitlines()):
+            try:
+                event = parse_derived(obj)
+            except BadEvent as exc:
+                raise BadEvent(f"line {number}: {exc}") from exc
+            if event.type in ("Grasp", "Release"):
+                if event.crane is None:
+                    raise BadEvent(f"line {number}: a {event.type} names no crane")
+                found.append(Handling(event.crane, event.type.lower(), event.time))
+    except (OSError, UnicodeDecodeError, BadEvent) as exc:
         raise ActivityDataError(f"{path}: cannot read the true events ({exc})") from exc
     return found
 

@@ -116,6 +116,12 @@ class _Suspended:
     closed: list[Proposal] = field(default_factory=list)
     """Tentative runs already ended: proposals only if the crane really left."""
 
+    def aside(self) -> list[datetime]:
+        """The times of every fix seen elsewhere since the crane vanished."""
+        return [f.time for p in self.closed for f in p.fixes] + [
+            f.time for f in self.tentative.fixes
+        ]
+
 
 class ProposalTracker:
     def __init__(
@@ -202,8 +208,7 @@ class ProposalTracker:
         if away_s <= self.max_occlusion_s and _distance(position, vanished) <= self.reappear_mm:
             # back where it vanished: what was seen elsewhere was not this crane
             run = suspended.run
-            run.outliers.extend(f.time for p in suspended.closed for f in p.fixes)
-            run.outliers.extend(f.time for f in suspended.tentative.fixes)
+            run.outliers.extend(suspended.aside())
             run.hidden.append((vanished.time, position.time))
             run.fixes.append(position)
             self._runs[crane] = run
@@ -229,9 +234,7 @@ class ProposalTracker:
         suspended = self._suspended.get(crane)
         if suspended is not None:
             run = suspended.run
-            aside = [f.time for p in suspended.closed for f in p.fixes]
-            aside += [f.time for f in suspended.tentative.fixes]
-            return _finished(crane, _Run(run.fixes, run.hidden, run.outliers + aside))
+            return _finished(crane, _Run(run.fixes, run.hidden, run.outliers + suspended.aside()))
         current = self._runs.get(crane)
         return None if current is None else _finished(crane, current)
 

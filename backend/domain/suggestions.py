@@ -465,10 +465,14 @@ def _how_far(distance: float, region: str | None) -> str:
 
 
 def _whereabouts(piece: str, distance: float, region: str) -> str:
+    reach = (
+        "within the crane's reach"
+        if distance == 0
+        else (f"{distance:.0f} mm beyond the crane's reach")
+    )
     return (
-        f"{piece} lies in {region}, {distance:.0f} mm beyond the crane's reach from that point: "
-        "inside it, where a piece lies is the region's business (the cameras see only its "
-        "door), so its recorded place may be metres off"
+        f"{piece} lies in {region}, {reach} from that point: the cameras see only its door, so "
+        "where inside it lies is a guess and its recorded place may be metres off"
     )
 
 

@@ -125,7 +125,7 @@ def test_a_runs_pipeline_clips_go_to_its_split_in_their_own_shard_and_are_scored
     )
     assert summary["runs"] == {"demo-3": "test", "pipeline-demo-3": "test"}
     test = read_clips(tmp_path, "test")
-    assert test.sources() == ["pipeline", "truth"]
+    assert sorted({r.source for r in test.records}) == ["pipeline", "truth"]
     assert sum(r.source == "pipeline" for r in test.records) == len(clips)
     assert main(["train", "activity-eval", "--data", str(tmp_path)]) == 0
     rows = capsys.readouterr().out.splitlines()
