@@ -410,7 +410,10 @@ class SitePipeline:
     kept as training data (``training.pipeline_clips``: the wider stored window)."""
 
     def __post_init__(self) -> None:
-        self.proposals = ProposalTracker(self.site.thresholds.theta_mm)
+        thresholds = self.site.thresholds
+        self.proposals = ProposalTracker(
+            thresholds.theta_mm, smoothing_fixes=thresholds.stillness_median_fixes
+        )
         self.crops = CropBuffer(self.buffer_frames)
         self._last_fix: dict[str, datetime] = {}
         self._streamed: dict[str, _Streamed] = {}

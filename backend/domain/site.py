@@ -216,6 +216,16 @@ class Thresholds(_SiteModel):
             "stay above it is not handling and is not classified; unset, every one is."
         ),
     )
+    stillness_median_fixes: int = Field(
+        default=5,
+        ge=1,
+        le=60,
+        description=(
+            "Eq. 4 is tested on the median of each crane's latest this many fixes, not on the "
+            "raw fixes: one camera alone places a crane with metres of jitter "
+            "(workers/proposal.py). 1: the raw fixes, as the paper."
+        ),
+    )
 
 
 class Site(_SiteModel):

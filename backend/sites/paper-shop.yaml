@@ -127,6 +127,9 @@ thresholds:
   # The tongs come down to 1.2 m at the press (a workpiece on its 0.9 m anvil) and lower in the
   # yard and the furnaces; at the 1.8 m travel height they are not handling.
   handling_height_mm: 1500
+  # Eq. 4 is tested on the median of each crane's last 5 fixes (1: the raw fixes, as the
+  # paper): one far camera alone places a crane with metres of jitter.
+  stillness_median_fixes: 5
 # Floor localization: left unset, triangulation with each camera's P when every camera has one
 # (on the twin its median error is a third of the paper's eq. 2-3, bench/localization.py), else
 # the paper's model. `localization: projective` or `localization: homography` fixes the choice.

@@ -44,9 +44,14 @@ from workers.tracking import Track
 
 _PAPER_SHOP = default_site()
 SITE = _PAPER_SHOP.model_copy(
-    update={"thresholds": _PAPER_SHOP.thresholds.model_copy(update={"handling_height_mm": None})}
+    update={
+        "thresholds": _PAPER_SHOP.thresholds.model_copy(
+            update={"handling_height_mm": None, "stillness_median_fixes": 1}
+        )
+    }
 )
-"""The paper's shop without the handling gate: most tests here are about everything else."""
+"""The paper's shop without the handling gate, and with eq. 4 on the raw fixes (the scripts'
+stops start and end at the fix they say): most tests here are about everything else."""
 CRANE_ID = "crane-1"
 HEIGHT, WIDTH = 240, 320
 Box = tuple[float, float, float, float]

@@ -1,5 +1,8 @@
 """Streaming activity proposals (paper eq. 4): a crane's stationary runs on the floorplan, each
-finalized by the first fix that moves further than theta."""
+finalized by the first fix that moves further than theta.
+
+Most of these specify the mechanics on the raw fixes (``eq4()``: no smoothing); the last ones
+specify the smoothed track the pipeline uses (the median of the crane's latest fixes)."""
 
 from __future__ import annotations
 
@@ -9,7 +12,14 @@ from typing import Literal
 import pytest
 
 from backend.domain.events import CranePosition
-from workers.proposal import MAX_OCCLUSION_S, REAPPEAR_MM, ProposalError, ProposalTracker
+from workers.proposal import (
+    MAX_GAP_S,
+    MAX_OCCLUSION_S,
+    REAPPEAR_MM,
+    SMOOTHING_FIXES,
+    ProposalError,
+    ProposalTracker,
+)
 
 T0 = datetime(2024, 10, 1, 6, 0, tzinfo=UTC)
 THETA = 800.0
@@ -29,8 +39,13 @@ def fix(
     )
 
 
+def eq4(**settings: float) -> ProposalTracker:
+    """A tracker testing the raw fixes, as the paper's eq. 4 does (no smoothing)."""
+    return ProposalTracker(THETA, smoothing_fixes=1, **settings)
+
+
 def test_a_stop_between_two_moves_is_one_proposal_finalized_by_the_first_move() -> None:
-    tracker = ProposalTracker(THETA)
+    tracker = eq4()
     xs = [0, 2000, 4000, 5000, 5300, 5100, 5400, 5200, 7000, 9000]  # stands from t=3 to t=7
     closed = [p for t, x in enumerate(xs) for p in tracker.update(fix(t, x))]
     assert len(closed) == 1
@@ -43,7 +58,7 @@ def test_a_stop_between_two_moves_is_one_proposal_finalized_by_the_first_move() 
 
 
 def test_a_step_of_exactly_theta_stays_in_the_run() -> None:
-    tracker = ProposalTracker(THETA)
+    tracker = eq4()
     for t, x in enumerate([0.0, THETA, 2 * THETA]):
         assert tracker.update(fix(t, x)) == ()
     still = tracker.open_run("crane-1")
@@ -52,7 +67,7 @@ def test_a_step_of_exactly_theta_stays_in_the_run() -> None:
 
 
 def test_the_hoist_moving_does_not_break_a_stop() -> None:
-    tracker = ProposalTracker(THETA)
+    tracker = eq4()
     for t, z in enumerate([1800.0, 900.0, 200.0, 900.0, 1800.0]):  # lowered to grasp, raised
         assert tracker.update(fix(t, 5000.0, z=z)) == ()
     (closed,) = tracker.update(fix(5, 8000.0))
@@ -60,7 +75,7 @@ def test_the_hoist_moving_does_not_break_a_stop() -> None:
 
 
 def test_predicted_fixes_neither_extend_nor_break_a_run_and_a_long_gap_ends_it() -> None:
-    tracker = ProposalTracker(THETA, max_gap_s=3.0)
+    tracker = eq4(max_gap_s=3.0)
     tracker.update(fix(0, 5000))
     tracker.update(fix(1, 5100))
     for t in (2, 3, 4, 5):
@@ -75,7 +90,7 @@ def test_predicted_fixes_neither_extend_nor_break_a_run_and_a_long_gap_ends_it()
 def test_a_crane_hidden_at_its_stop_that_reappears_where_it_vanished_stays_in_one_run() -> None:
     # A crane reaching into a furnace: its trolley drives in at 500 mm/s and out of sight for
     # half a minute, and comes out where it went in. The hidden stretch is the handling.
-    tracker = ProposalTracker(THETA)
+    tracker = eq4()
     ys = [15800, 16300, 16800, 17300, 17800]
     for t, y in enumerate(ys):
         assert tracker.update(fix(t, 27000, y)) == ()
@@ -104,7 +119,7 @@ def test_a_crane_hidden_at_its_stop_that_reappears_where_it_vanished_stays_in_on
 def test_a_hidden_crane_stays_in_its_run_only_if_it_reappears_near_and_soon(
     gap_s: float, reappears_at: float, one_run: bool
 ) -> None:
-    tracker = ProposalTracker(THETA)
+    tracker = eq4()
     tracker.update(fix(0, 27000))
     tracker.update(fix(1, 27000))
     closed = tracker.update(fix(1 + gap_s, reappears_at))
@@ -113,7 +128,7 @@ def test_a_hidden_crane_stays_in_its_run_only_if_it_reappears_near_and_soon(
 
 
 def test_cranes_are_tracked_apart_and_the_end_of_the_stream_closes_every_run() -> None:
-    tracker = ProposalTracker(THETA)
+    tracker = eq4()
     for t in range(3):
         tracker.update(fix(t, 5000, crane="crane-1"))
         tracker.update(fix(t, 20000 + 3000 * t, crane="crane-2"))  # crane-2 keeps moving
@@ -123,7 +138,7 @@ def test_cranes_are_tracked_apart_and_the_end_of_the_stream_closes_every_run() -
 
 
 def test_telemetry_out_of_order_is_refused_naming_the_crane() -> None:
-    tracker = ProposalTracker(THETA)
+    tracker = eq4()
     tracker.update(fix(5, 5000))
     with pytest.raises(ProposalError, match=r"crane-1: telemetry at .* does not follow"):
         tracker.update(fix(5, 5000))
@@ -140,7 +155,17 @@ def test_telemetry_out_of_order_is_refused_naming_the_crane() -> None:
 )
 def test_a_threshold_that_is_not_positive_is_refused(bad: dict[str, float]) -> None:
     with pytest.raises(ValueError, match="must be positive"):
-        ProposalTracker(**bad)
+        ProposalTracker(
+            bad["theta_mm"],
+            max_gap_s=bad.get("max_gap_s", MAX_GAP_S),
+            max_occlusion_s=bad.get("max_occlusion_s", MAX_OCCLUSION_S),
+            reappear_mm=bad.get("reappear_mm", REAPPEAR_MM),
+        )
+
+
+def test_a_smoothing_window_of_no_fixes_is_refused() -> None:
+    with pytest.raises(ValueError, match="smoothing_fixes must be 1 or more, got 0"):
+        ProposalTracker(THETA, smoothing_fixes=0)
 
 
 def reach_into_a_furnace(tracker: ProposalTracker) -> None:
@@ -151,7 +176,7 @@ def reach_into_a_furnace(tracker: ProposalTracker) -> None:
 
 def test_a_far_one_view_sighting_of_a_hidden_crane_is_set_aside_when_it_comes_back() -> None:
     # inside the furnace; a weak false crane where it parks, 30 m off, is given to it by one view
-    tracker = ProposalTracker(THETA)
+    tracker = eq4()
     reach_into_a_furnace(tracker)
     for t in (20, 21, 24):
         assert tracker.update(fix(t, 57000, 8500, quality="single_view")) == ()
@@ -167,7 +192,7 @@ def test_a_far_one_view_sighting_of_a_hidden_crane_is_set_aside_when_it_comes_ba
 
 
 def test_a_crane_confirmed_elsewhere_by_two_views_ends_its_suspended_run() -> None:
-    tracker = ProposalTracker(THETA)
+    tracker = eq4()
     reach_into_a_furnace(tracker)
     assert tracker.update(fix(20, 57000, 8500, quality="single_view")) == ()
     assert tracker.update(fix(21, 57100, 8500, quality="single_view")) == ()
@@ -180,7 +205,7 @@ def test_a_crane_confirmed_elsewhere_by_two_views_ends_its_suspended_run() -> No
 
 
 def test_a_suspended_run_ends_once_the_crane_has_been_away_longer_than_an_occlusion() -> None:
-    tracker = ProposalTracker(THETA)
+    tracker = eq4()
     reach_into_a_furnace(tracker)
     late = 4 + MAX_OCCLUSION_S
     assert tracker.update(fix(20, 57000, 8500, quality="single_view")) == ()
@@ -194,7 +219,7 @@ def test_a_suspended_run_ends_once_the_crane_has_been_away_longer_than_an_occlus
 
 
 def test_a_stand_seen_elsewhere_while_suspended_counts_only_if_the_crane_left() -> None:
-    left = ProposalTracker(THETA)
+    left = eq4()
     reach_into_a_furnace(left)
     for t in (20, 21, 22):
         left.update(fix(t, 57000, 8500, quality="single_view"))
@@ -205,7 +230,7 @@ def test_a_stand_seen_elsewhere_while_suspended_counts_only_if_the_crane_left() 
         (T0 + timedelta(seconds=20), T0 + timedelta(seconds=22)),
     ]
 
-    back = ProposalTracker(THETA)
+    back = eq4()
     reach_into_a_furnace(back)
     for t in (20, 21, 22):
         back.update(fix(t, 57000, 8500, quality="single_view"))
@@ -216,18 +241,18 @@ def test_a_stand_seen_elsewhere_while_suspended_counts_only_if_the_crane_left() 
 
 
 def test_a_far_multi_view_fix_or_a_near_hidden_gap_ends_or_keeps_the_run_as_before() -> None:
-    multi = ProposalTracker(THETA)
+    multi = eq4()
     reach_into_a_furnace(multi)
     (ended,) = multi.update(fix(20, 57000, 8500))
     assert ended.end == T0 + timedelta(seconds=4)
-    brief = ProposalTracker(THETA)  # seen again within max_gap_s: eq. 4 as always
+    brief = eq4()  # seen again within max_gap_s: eq. 4 as always
     reach_into_a_furnace(brief)
     (ended,) = brief.update(fix(6, 57000, 8500, quality="single_view"))
     assert ended.end == T0 + timedelta(seconds=4)
 
 
 def test_the_end_of_the_stream_closes_a_suspended_run_and_what_was_seen_elsewhere() -> None:
-    tracker = ProposalTracker(THETA)
+    tracker = eq4()
     reach_into_a_furnace(tracker)
     for t in (20, 21):
         tracker.update(fix(t, 57000, 8500, quality="single_view"))
@@ -237,3 +262,55 @@ def test_the_end_of_the_stream_closes_a_suspended_run_and_what_was_seen_elsewher
         (T0 + timedelta(seconds=20), T0 + timedelta(seconds=21)),
     ]
     assert tracker.open_run("crane-1") is None
+
+
+# --- the smoothed track -------------------------------------------------------------------
+
+
+JITTERY_STAND = [5000, 5900, 5000, 4100, 5000, 5950, 5100, 4200, 5000, 5000]
+"""A crane standing at x = 5 m seen by one far view: every other step is over theta."""
+
+
+def test_one_view_jitter_over_theta_does_not_break_a_stand_on_the_smoothed_track() -> None:
+    smoothed, raw = ProposalTracker(THETA), eq4()
+    assert SMOOTHING_FIXES == smoothed.smoothing_fixes == 5
+    for t, x in enumerate(JITTERY_STAND):
+        assert smoothed.update(fix(t, x, quality="single_view")) == ()
+        raw.update(fix(t, x, quality="single_view"))
+    stand = smoothed.open_run("crane-1")
+    assert stand is not None
+    assert [f.x for f in stand.fixes] == JITTERY_STAND, "the proposal keeps the raw fixes"
+    assert raw.open_run("crane-1") is not None
+    assert len(raw.open_run("crane-1").fixes) < len(JITTERY_STAND)  # type: ignore[union-attr]
+
+
+def test_the_smoothed_track_ends_a_stand_two_fixes_after_the_crane_drives_off() -> None:
+    tracker = ProposalTracker(THETA)
+    xs = [5000] * 6 + [7000, 9000, 11000, 13000]
+    closed = [p for t, x in enumerate(xs) for p in tracker.update(fix(t, x))]
+    (stand,) = closed
+    assert [f.x for f in stand.fixes] == [5000] * 6 + [7000, 9000]
+    assert stand.end == T0 + timedelta(seconds=7)
+
+
+def test_one_stray_fix_far_off_neither_breaks_nor_moves_a_smoothed_stand() -> None:
+    tracker = ProposalTracker(THETA)
+    xs = [5000, 5000, 5000, 57000, 5000, 5000]  # one view took a ghost for the crane at t = 3
+    for t, x in enumerate(xs):
+        assert tracker.update(fix(t, x, quality="single_view")) == ()
+    stand = tracker.open_run("crane-1")
+    assert stand is not None
+    assert len(stand.fixes) == 6
+
+
+def test_a_crane_coming_out_of_a_furnace_is_judged_by_where_it_stood_before_it_went_in() -> None:
+    # hidden 35 s; its first fix out is 1.4 m nearer the door than its last fix in, and the
+    # fixes after it jitter by a metre: the median spans the hidden stretch
+    tracker = ProposalTracker(THETA)
+    reach_into_a_furnace(tracker)
+    for t, y in [(40, 16400), (41, 15600), (42, 16500), (43, 15800), (44, 15900)]:
+        assert tracker.update(fix(t, 27000, y, quality="single_view")) == ()
+    stand = tracker.open_run("crane-1")
+    assert stand is not None
+    assert (stand.start, stand.end) == (T0, T0 + timedelta(seconds=44))
+    assert stand.hidden == ((T0 + timedelta(seconds=4), T0 + timedelta(seconds=40)),)

@@ -393,7 +393,12 @@ def test_camera_source_is_redacted_in_the_public_view() -> None:
     assert "hunter2" not in json.dumps(view)
     assert [c["source"] for c in view["cameras"]] == ["redacted", None]
     assert view["cameras"][0]["id"] == "c1"
-    assert view["thresholds"] == {"theta_mm": 800.0, "delta_mm": 800.0, "handling_height_mm": None}
+    assert view["thresholds"] == {
+        "theta_mm": 800.0,
+        "delta_mm": 800.0,
+        "handling_height_mm": None,
+        "stillness_median_fixes": 5,
+    }
 
 
 def test_camera_source_is_available_to_the_code_that_opens_the_stream() -> None:
