@@ -385,6 +385,17 @@ class AssociationSettings:
     """How far a one-view position at ``initial_height_mm`` (no fix yet) may be off; None: the
     floorplan's length (a ray at an assumed height can end anywhere along the yard)."""
     typical_speed_mm_s: float = 1000.0
+    unseen_motion_s: float = 30.0
+    """The most of a crane's absence that counts towards how far it may have moved unseen (the
+    motion cost's ``time since``). The cameras watch the yard the cranes travel through; a crane
+    stays unseen for long where it parks under a camera, or inside a furnace, and after minutes
+    unseen it is still most likely where it vanished. Without the cap, a crane unseen for
+    minutes was free to be anywhere: on the twin's paper-1002 day crane-1 stood parked under c2
+    while crane-2 left its parking place under c1, and c1's first sightings of crane-2 went to
+    crane-1, whose name then stuck for minutes and four handlings. Identity errors that day (sim
+    localize's count, in ad hoc replays of its recorded detections): 573 of 9,871 observations
+    uncapped, 457 at 40 s, 174 at 30 s, 204 at 20 s, 510 at 10 s (too short a memory breaks
+    real reappearances); the held-out seed-1001 days stay at 0."""
     height_noise_mm: float = 300.0
     """How far a multi-view height may be off, for the height's share of the motion cost."""
     hoist_speed_mm_s: float = 150.0
@@ -481,7 +492,8 @@ class CraneLocalizer:
                               (views of one role: disagreement_cost_mm * sigmas apart)
                             + single_view_cost_mm if the views are not of both roles
                             + motion_cost_mm * distance from its last reported position
-                              / (that position's noise + typical_speed_mm_s * time since)
+                              / (that position's noise + typical_speed_mm_s * time since,
+                                 at most unseen_motion_s)
                             + motion_cost_mm * height change since its last multi-view fix
                               / (height_noise_mm + hoist_speed_mm_s * time since)
                             (a crane never reported: first_sighting_cost_mm plus
@@ -858,7 +870,8 @@ class CraneLocalizer:
         if last is not None:  # a soft cost, from the last reported position, by its noise
             moved = float(np.hypot(x - last.x_mm, y - last.y_mm))
             elapsed = (time - last.time).total_seconds()
-            scale = last.noise_mm + settings.typical_speed_mm_s * elapsed
+            unseen = min(elapsed, settings.unseen_motion_s)
+            scale = last.noise_mm + settings.typical_speed_mm_s * unseen
             cost += settings.motion_cost_mm * moved / scale
         else:
             prior = settings.rail_prior_cost_mm * abs(x - self._prior_x[crane]) / width

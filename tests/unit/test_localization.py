@@ -485,6 +485,28 @@ def test_a_crane_seen_far_off_by_one_camera_keeps_its_identity_when_a_near_one_t
     assert facts["crane-1"].x == pytest.approx(near[0], abs=500.0)  # type: ignore[attr-defined]
 
 
+def test_a_crane_unseen_for_minutes_is_not_free_to_be_anywhere() -> None:
+    # crane-1 was last seen minutes ago, 40 m down the yard (parked under a camera); crane-2 was
+    # seen two seconds ago, 2 m from where one camera now sees a crane: that is crane-2.
+    def first_sighting_goes_to(crane_localizer: CraneLocalizer) -> str:
+        parked = (60_000.0, 8_000.0, 1_800.0)
+        crane_localizer.step(T0, sightings({"a": CRANE_2, "b": parked}, ("c1", "c2", "c3")))
+        later = T0 + timedelta(seconds=300)
+        crane_localizer.step(later, sightings({"a": CRANE_2}, ("c1", "c3"), first_id=5))
+        moved = (CRANE_2[0] + 2_000.0, CRANE_2[1], CRANE_2[2])
+        facts = crane_localizer.step(
+            later + timedelta(seconds=2), sightings({"a": moved}, ("c1",), first_id=7)
+        )
+        (fact,) = [f for f in facts if f.quality != "predicted"]
+        assert fact.x == pytest.approx(moved[0], abs=100.0)
+        return fact.crane
+
+    assert first_sighting_goes_to(localizer()) == "crane-2"
+    assert first_sighting_goes_to(localizer(unseen_motion_s=1e9)) == "crane-1", (
+        "uncapped, the long-unseen crane is the cheaper explanation"
+    )
+
+
 def test_a_one_view_positions_noise_grows_with_its_distance_from_the_camera() -> None:
     # The motion cost divides by this noise: a crane far down c1's view may be metres off along
     # the yard, a near one is held to the fixed floor of the noise (held_height_noise_mm).
