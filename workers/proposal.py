@@ -222,8 +222,6 @@ class ProposalTracker:
         """``position`` with the crane's point for eq. 4 (module docstring)."""
         recent = self._recent.setdefault(position.crane, deque(maxlen=self.smoothing_fixes))
         recent.append(position)
-        if len(recent) == 1:
-            return _Fix(position, position.x, position.y)
         return _Fix(
             position,
             statistics.median(p.x for p in recent),

@@ -280,8 +280,9 @@ def test_one_view_jitter_over_theta_does_not_break_a_stand_on_the_smoothed_track
     stand = smoothed.open_run("crane-1")
     assert stand is not None
     assert [f.x for f in stand.fixes] == JITTERY_STAND, "the proposal keeps the raw fixes"
-    assert raw.open_run("crane-1") is not None
-    assert len(raw.open_run("crane-1").fixes) < len(JITTERY_STAND)  # type: ignore[union-attr]
+    broken = raw.open_run("crane-1")
+    assert broken is not None
+    assert len(broken.fixes) < len(JITTERY_STAND), "on the raw fixes the jitter breaks the stand"
 
 
 def test_the_smoothed_track_ends_a_stand_two_fixes_after_the_crane_drives_off() -> None:
