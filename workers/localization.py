@@ -392,10 +392,10 @@ class AssociationSettings:
     unseen it is still most likely where it vanished. Without the cap, a crane unseen for
     minutes was free to be anywhere: on the twin's paper-1002 day crane-1 stood parked under c2
     while crane-2 left its parking place under c1, and c1's first sightings of crane-2 went to
-    crane-1, whose name then stuck for minutes and four handlings. Identity errors that day (sim
-    localize's count, in ad hoc replays of its recorded detections): 573 of 9,871 observations
-    uncapped, 457 at 40 s, 174 at 30 s, 204 at 20 s, 510 at 10 s (too short a memory breaks
-    real reappearances); the held-out seed-1001 days stay at 0."""
+    crane-1, whose name then stuck to it for most of nine minutes and six handlings. Identity
+    errors that day (sim localize's count, in ad hoc replays of its recorded detections): 573
+    of 9,871 observations uncapped, 457 at 40 s, 174 at 30 s, 204 at 20 s, 510 at 10 s (too
+    short a memory breaks real reappearances); the held-out seed-1001 days stay at 0."""
     height_noise_mm: float = 300.0
     """How far a multi-view height may be off, for the height's share of the motion cost."""
     hoist_speed_mm_s: float = 150.0
