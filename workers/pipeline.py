@@ -328,18 +328,17 @@ def view_clips(
 
 
 def observed_fact(
-    site_name: str,
+    site: Site,
     crane: str,
     fixes: Sequence[CranePosition],
     decision: ActivityDecision,
     hidden: tuple[datetime, datetime] | None = None,
-    site: Site | None = None,
 ) -> ActivityObserved:
     """The primitive at t_act, with a deterministic id: eq. 5 over the fixes, or, when the
     crane was hidden for a stretch of its stop (``Proposal.longest_hidden``: inside a furnace,
     at the press), the middle of that stretch, at the last fix before it (where the crane was
     last seen going in). If that fix stands before a furnace, the forging station or the exit
-    of ``site`` (``Site.reached_into``), the crane reached into it: the primitive is placed
+    of the site (``Site.reached_into``), the crane reached into it: the primitive is placed
     inside, at ``Region.reach_point`` (no camera sees where; a piece released at the door
     would lie in the yard)."""
     if hidden is None:
@@ -352,11 +351,11 @@ def observed_fact(
         t_act = t_act.replace(microsecond=t_act.microsecond // 1000 * 1000)
         fix = max((f for f in fixes if f.time <= vanished), key=lambda f: f.time)
     x, y = fix.x, fix.y
-    region = None if hidden is None or site is None else site.reached_into(x, y)
+    region = None if hidden is None else site.reached_into(x, y)
     if region is not None:
         x, y = region.reach_point(x)
     return ActivityObserved(
-        id=keyed_event_id(site_name, crane, "ActivityObserved", t_act),
+        id=keyed_event_id(site.name, crane, "ActivityObserved", t_act),
         time=t_act,
         crane=crane,
         activity=decision.activity,
@@ -595,12 +594,7 @@ class SitePipeline:
         streaming: bool,
     ) -> Decision | None:
         fact = observed_fact(
-            self.site.name,
-            proposal.crane,
-            proposal.fixes,
-            decision,
-            proposal.longest_hidden,
-            self.site,
+            self.site, proposal.crane, proposal.fixes, decision, proposal.longest_hidden
         )
         recent = self._emitted.setdefault(proposal.crane, deque(maxlen=RECENT_FACTS))
         if fact.event_id in recent:

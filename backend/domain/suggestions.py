@@ -468,7 +468,7 @@ def _whereabouts(piece: str, distance: float, region: str) -> str:
     reach = (
         "within the crane's reach"
         if distance == 0
-        else (f"{distance:.0f} mm beyond the crane's reach")
+        else f"{distance:.0f} mm beyond the crane's reach"
     )
     return (
         f"{piece} lies in {region}, {reach} from that point: the cameras see only its door, so "

@@ -236,17 +236,18 @@ def test_the_fact_is_at_t_act_at_the_fix_of_t_act_decided_when_the_crane_moved_o
 
 
 def test_a_crane_hidden_at_its_stop_handled_in_the_middle_of_the_stretch_it_was_hidden() -> None:
-    # into a furnace: seen going in (y rising) and coming out, hidden for 36 s in between
-    seen = [(0, 15800.0), (1, 16300.0), (2, 16800.0), (3, 17800.0), (40, 17000.0), (41, 16000.0)]
+    # behind the other crane in the yard: seen going (y rising) and coming back, hidden for
+    # 36 s in between (a stretch hidden at a furnace's door is placed inside: the next test)
+    seen = [(0, 7800.0), (1, 8300.0), (2, 8800.0), (3, 9800.0), (40, 9000.0), (41, 8000.0)]
     fixes = [
         CranePosition(time=at(k), crane=CRANE_ID, x=27000.0, y=y, z=1800.0, quality="single_view")
         for k, y in seen
     ]
     fused = {"grasp": 0.05, "release": 0.9, "none": 0.05}
     decision = ActivityDecision("release", 0.9, fused, (fused,))
-    fact = observed_fact(SITE.name, CRANE_ID, fixes, decision, (at(3), at(40)))
+    fact = observed_fact(SITE, CRANE_ID, fixes, decision, (at(3), at(40)))
     assert fact.time == at(3) + timedelta(seconds=18.5)
-    assert (fact.x, fact.y) == (27000.0, 17800.0)  # where it was last seen going in
+    assert (fact.x, fact.y) == (27000.0, 9800.0)  # where it was last seen going
     assert fact.id == keyed_event_id(SITE.name, CRANE_ID, "ActivityObserved", fact.time)
 
 
@@ -259,16 +260,16 @@ def test_a_crane_hidden_before_a_furnace_handled_inside_it_half_way_through_its_
     ]
     fused = {"grasp": 0.05, "release": 0.9, "none": 0.05}
     decision = ActivityDecision("release", 0.9, fused, (fused,))
-    fact = observed_fact(site.name, CRANE_ID, fixes, decision, (at(2), at(40)), site)
+    fact = observed_fact(site, CRANE_ID, fixes, decision, (at(2), at(40)))
     assert (fact.x, fact.y) == (27000.0, 19900.0)
     region = site.region_at(fact.x, fact.y)
     assert region is not None
     assert region.name == "furnace-3"
     # seen the whole time, it handled where it was seen, before the door
-    assert observed_fact(site.name, CRANE_ID, fixes, decision, None, site).y < 17000.0
+    assert observed_fact(site, CRANE_ID, fixes, decision, None).y < 17000.0
     # hidden in the middle of the yard, nothing to reach into: where it was last seen
     yard = [f.model_copy(update={"y": f.y - 8000.0}) for f in fixes]
-    assert observed_fact(site.name, CRANE_ID, yard, decision, (at(2), at(40)), site).y == 8800.0
+    assert observed_fact(site, CRANE_ID, yard, decision, (at(2), at(40))).y == 8800.0
 
 
 def test_the_same_input_gives_the_same_facts_with_the_same_ids() -> None:
