@@ -274,3 +274,29 @@ def read_clips(dataset: Path, split: str) -> ClipSet:
         np.concatenate(labels),
         tuple(records),
     )
+
+
+def read_training_clips(datasets: Sequence[Path]) -> ClipSet:
+    """The training split of every dataset in ``datasets``, each clip once.
+
+    Datasets cut from the same days share clips: the truth-cut ones are identical, and two
+    proposal rules find many of the same stands. A clip whose record is already in an earlier
+    dataset (the same run, crane, camera, interval and sampled frames, cut the same way) is
+    left out, so training on several datasets does not count their common clips twice."""
+    if not datasets:
+        raise ActivityDataError("no dataset to train on")
+    sets = [read_clips(dataset, "train") for dataset in datasets]
+    if len(sets) == 1:
+        return sets[0]
+    seen: set[ClipRecord] = set()
+    kept: list[NDArray[np.int64]] = []
+    for clips in sets:
+        fresh = [i for i, record in enumerate(clips.records) if record not in seen]
+        seen.update(clips.records)
+        kept.append(np.array(fresh, dtype=np.int64))
+    return ClipSet(
+        np.concatenate([c.crops[k] for c, k in zip(sets, kept, strict=True)]),
+        np.concatenate([c.keypoints[k] for c, k in zip(sets, kept, strict=True)]),
+        np.concatenate([c.labels[k] for c, k in zip(sets, kept, strict=True)]),
+        tuple(c.records[i] for c, k in zip(sets, kept, strict=True) for i in k),
+    )

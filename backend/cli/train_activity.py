@@ -2,18 +2,20 @@
 
     forgetrace train activity-data --out DIR [--seeds A-B] [--duration D] [--reuse RUN...]
                                    [--train-runs RUN...] [--pipeline-clips POSE_MODEL]
-    forgetrace train activity --data DIR [--out models/activity.onnx] [--variant V] ...
+    forgetrace train activity --data DIR [--also-train DIR...] [--out models/activity.onnx]
+                              [--variant V] ...
     forgetrace train activity-eval --data DIR [--model FILE] [--split test] [--json]
     forgetrace train activity-ablation --data DIR [--epochs N] [--json FILE]
 
 ``activity-data`` generates busy twin half-hours and cuts them into labelled view clips
 (``training.activity_runs``). ``activity`` trains one classifier variant (``plain``, ``nst`` or
 ``kpga`` with lambda ``--ssim-weight``), exports it to ONNX, scores the exported file on the
-validation and test runs and writes ``<out>.training.json``. ``activity-eval`` scores an ONNX
-classifier on a split. ``activity-ablation`` trains the paper's Table 5 row for this backbone
-(plain, NST-only, KPGA with lambda 0.1, 1 and 5) with one configuration and prints the accuracy
-of each on the held-out test runs, per class and overall. Exit codes: 0, or 2 for a bad option
-or input (the message names it).
+validation and test runs and writes ``<out>.training.json``; ``--also-train`` adds the training
+clips of more datasets (one cut with another proposal rule, a plant's own clips).
+``activity-eval`` scores an ONNX classifier on a split. ``activity-ablation`` trains the paper's
+Table 5 row for this backbone (plain, NST-only, KPGA with lambda 0.1, 1 and 5) with one
+configuration and prints the accuracy of each on the held-out test runs, per class and overall.
+Exit codes: 0, or 2 for a bad option or input (the message names it).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import functools
 import json
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import asdict
 from datetime import UTC, datetime
 from pathlib import Path
@@ -113,6 +116,15 @@ def register(commands: Any) -> None:
 
 
 def _training_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--also-train",
+        nargs="+",
+        type=Path,
+        default=[],
+        metavar="DIR",
+        help="more clip datasets whose training clips are trained on too (a clip in several "
+        "counts once; their held-out runs are not used: --data's are)",
+    )
     parser.add_argument("--epochs", type=positive_int, metavar="N", help="passes over the data")
     parser.add_argument("--batch", type=positive_int, metavar="N", help="clips per step")
     parser.add_argument("--seed", type=int, metavar="N", help="seed of everything random")
@@ -170,7 +182,12 @@ def _config(args: argparse.Namespace, variant: str, ssim_weight: float | None) -
 
 
 def run_activity(args: argparse.Namespace) -> int:
-    from training.activity_data import ActivityDataError, has_split, read_clips
+    from training.activity_data import (
+        ActivityDataError,
+        has_split,
+        read_clips,
+        read_training_clips,
+    )
 
     out: Path = args.out
     if out.suffix != ".onnx":
@@ -179,13 +196,13 @@ def run_activity(args: argparse.Namespace) -> int:
         return fail(f"--ssim-weight {args.ssim_weight}: lambda must not be negative")
     config = _config(args, args.variant, args.ssim_weight)
     try:
-        train = read_clips(args.data, "train")
+        train = read_training_clips([args.data, *args.also_train])
         held_out = {"test": read_clips(args.data, "test")}
         if has_split(args.data, "val"):  # optional: no decision is taken on it
             held_out = {"val": read_clips(args.data, "val"), **held_out}
     except ActivityDataError as exc:
         return fail(str(exc))
-    record = _train_and_export(train, held_out, config, out, args.data)
+    record = _train_and_export(train, held_out, config, out, args.data, args.also_train)
     record_path = out.with_suffix(".training.json")
     test = record["evaluation"]["test"]
     minutes = record["training_seconds"] / 60
@@ -198,13 +215,19 @@ def run_activity(args: argparse.Namespace) -> int:
 
 
 def _train_and_export(
-    train: Any, held_out: dict[str, Any], config: Any, out: Path, data: Path
+    train: Any,
+    held_out: dict[str, Any],
+    config: Any,
+    out: Path,
+    data: Path,
+    also_train: Sequence[Path] = (),
 ) -> dict[str, Any]:
     """Train, export to ``out``, score the exported file on ``held_out`` and write
     ``<out>.training.json``; returns that record."""
     from training.activity_eval import evaluate_onnx
     from training.activity_train import export_activity_onnx, train_activity
 
+    also = "".join(f" {path}" for path in also_train)
     started = datetime.now(UTC)
     clock = time.perf_counter()
     net = train_activity(train, config, log=_log)
@@ -215,11 +238,14 @@ def _train_and_export(
         "model": out.name,
         "trained_at": started.isoformat(timespec="seconds"),
         "command": (
-            f"forgetrace train activity --data {data} --out {out} --variant {config.variant} "
+            f"forgetrace train activity --data {data}"
+            + (f" --also-train{also}" if also else "")
+            + f" --out {out} --variant {config.variant} "
             f"--ssim-weight {config.ssim_weight:g} --epochs {config.epochs} "
             f"--batch {config.batch} --seed {config.seed}"
         ),
         "dataset": str(data),
+        "also_trained_on": [str(path) for path in also_train],
         "config": asdict(config),
         "net_config": asdict(net.config),
         "training_clips": len(train),
@@ -252,11 +278,11 @@ def run_activity_eval(args: argparse.Namespace) -> int:
 
 
 def run_activity_ablation(args: argparse.Namespace) -> int:
-    from training.activity_data import ActivityDataError, read_clips
+    from training.activity_data import ActivityDataError, read_clips, read_training_clips
     from training.activity_train import evaluate, train_activity
 
     try:
-        train = read_clips(args.data, "train")
+        train = read_training_clips([args.data, *args.also_train])
         test = read_clips(args.data, "test")
     except ActivityDataError as exc:
         return fail(str(exc))
@@ -267,7 +293,9 @@ def run_activity_ablation(args: argparse.Namespace) -> int:
         _log(f"ablation: {name}")
         if args.models is not None:
             out = args.models / f"activity-{_slug(name)}.onnx"
-            record = _train_and_export(train, {"test": test}, config, out, args.data)
+            record = _train_and_export(
+                train, {"test": test}, config, out, args.data, args.also_train
+            )
             figures = dict(record["evaluation"]["test"])
             figures["training_seconds"] = record["training_seconds"]
             figures["model"] = str(out)

@@ -24,6 +24,7 @@ from training.activity_data import (
     ActivityDataError,
     export_activity_dataset,
     read_clips,
+    read_training_clips,
 )
 from training.activity_runs import ActivityDataRecipe, build_activity_dataset
 from workers.clips import CLIP_FRAMES, MIN_VIEW_FRAMES, STORED_SIZE
@@ -134,6 +135,54 @@ def test_bad_options_are_refused_by_name(
     assert "lambda must not be negative" in capsys.readouterr().err
     assert main(["train", "activity-eval", "--data", str(data), "--model", str(tmp_path)]) == 2
     assert str(tmp_path) in capsys.readouterr().err
+
+
+def other_cut(dataset: Path, out: Path) -> Path:
+    """A second dataset of the same day: its clips, and as many again cut another way (the
+    same crops under other records, as another proposal rule's stands would be)."""
+    out.mkdir()
+    for suffix in (".npz", ".jsonl"):
+        shutil.copy(dataset / f"demo-3{suffix}", out / f"demo-3{suffix}")
+    shutil.copy(dataset / "demo-3.npz", out / "pipeline-demo-3.npz")
+    records = [json.loads(line) for line in (dataset / "demo-3.jsonl").read_text().splitlines()]
+    (out / "pipeline-demo-3.jsonl").write_text(
+        "".join(json.dumps({**r, "source": "pipeline"}) + "\n" for r in records)
+    )
+    splits = {"demo-3": "train", "pipeline-demo-3": "train"}
+    (out / "dataset.json").write_text(json.dumps({"runs": splits, "labels": list(LABELS)}))
+    return out
+
+
+def test_several_datasets_train_together_and_a_clip_in_two_counts_once(
+    dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data = three_splits(dataset, tmp_path / "data")
+    other = other_cut(dataset, tmp_path / "other")
+    own = len(read_clips(data, "train"))
+    union = read_training_clips([data, other])
+    assert len(union) == 2 * own  # demo-3's clips once, the other cut's once
+    assert sum(r.source == "pipeline" for r in union.records) == own
+    assert union.crops.shape[0] == union.keypoints.shape[0] == len(union.labels) == 2 * own
+    model = tmp_path / "activity.onnx"
+    argv = ["train", "activity", "--data", str(data), "--also-train", str(other)]
+    assert main([*argv, "--out", str(model), "--epochs", "1", "--batch", "4"]) == 0
+    capsys.readouterr()
+    record = json.loads(model.with_suffix(".training.json").read_text())
+    assert record["training_clips"] == 2 * own
+    assert record["also_trained_on"] == [str(other)]
+    assert f"--also-train {other} " in record["command"]
+    assert set(record["evaluation"]) == {"val", "test"}  # --data's held-out runs only
+
+
+def test_a_missing_extra_dataset_is_named(
+    dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data = three_splits(dataset, tmp_path / "data")
+    nowhere = tmp_path / "nowhere"
+    argv = ["train", "activity", "--data", str(data), "--also-train", str(nowhere)]
+    assert main([*argv, "--out", str(tmp_path / "a.onnx")]) == 2
+    assert f"{nowhere / 'dataset.json'}: not an activity dataset" in capsys.readouterr().err
+    assert not (tmp_path / "a.onnx").exists()
 
 
 def test_runs_generated_elsewhere_can_be_added_for_training_but_never_a_test_day(
