@@ -24,6 +24,12 @@ proposal is classified only if one of its multi-view fixes (the only ones with a
 height) lies at or below it, or if it has none, or if the crane was hidden for a stretch of it
 (nothing then says the gripper stayed up).
 
+The duration gate: the gripper coming down, closing or opening and rising again takes time, so
+a stand shorter than the site's ``thresholds.min_handling_s`` is not classified either (nor
+checked while streaming). Such stands are a crane slowing down, or one-view jitter breaking a
+stop into pieces: on the twin's training days, 203 of the 671 stands without a handling were
+shorter than 8 s, and 1 of the 226 with one.
+
 The crops are cut the way ``training.activity_data`` cut the training clips from the true
 boxes: per frame, around that frame's crane box, a square of ``SIDE_FACTOR`` times the box's
 longer side (``crop_window``), resampled to ``CLIP_SIZE`` pixels. That is exactly the centre
@@ -208,6 +214,8 @@ class PipelineCounts:
     """Closed proposals no camera saw in ``MIN_VIEW_FRAMES`` frames: not classified."""
     raised: int = 0
     """Closed proposals whose gripper stayed above the site's handling height: not classified."""
+    brief: int = 0
+    """Closed proposals shorter than the site's ``min_handling_s``: not classified."""
     facts: int = 0
     streaming_checks: int = 0
     streamed: int = 0
@@ -497,6 +505,9 @@ class SitePipeline:
         if not self._lowered(proposal):
             self.counts.raised += 1
             return None
+        if self._brief(proposal):
+            self.counts.brief += 1
+            return None
         outcome = self._classify(proposal)
         if outcome is None:
             self.counts.unseen += 1
@@ -517,7 +528,12 @@ class SitePipeline:
         if state is None or state.start != run.start:
             state = self._streamed[crane] = _Streamed(run.start)
         count = len(run.fixes)
-        if state.emitted or count < settings.min_fixes or not self._lowered(run):
+        if (
+            state.emitted
+            or count < settings.min_fixes
+            or self._brief(run)
+            or not self._lowered(run)
+        ):
             return None
         if (count - settings.min_fixes) % settings.every_fixes:
             return None
@@ -559,6 +575,10 @@ class SitePipeline:
             return True
         heights = [f.z for f in proposal.fixes if f.quality == "multi_view"]
         return not heights or min(heights) <= limit
+
+    def _brief(self, proposal: Proposal) -> bool:
+        """Whether the stand is too short to hold a handling (module docstring, the gates)."""
+        return proposal.duration_s < self.site.thresholds.min_handling_s
 
     def _classify(
         self, proposal: Proposal

@@ -226,6 +226,16 @@ class Thresholds(_SiteModel):
             "(workers/proposal.py). 1: the raw fixes, as the paper."
         ),
     )
+    min_handling_s: float = Field(
+        default=8.0,
+        ge=0,
+        le=600,
+        description=(
+            "The shortest stationary interval that can hold a grasp or a release: the gripper "
+            "comes down, closes or opens, and rises. A shorter one is not classified "
+            "(workers/pipeline.py). 0: every one is."
+        ),
+    )
 
 
 class Site(_SiteModel):

@@ -46,12 +46,13 @@ _PAPER_SHOP = default_site()
 SITE = _PAPER_SHOP.model_copy(
     update={
         "thresholds": _PAPER_SHOP.thresholds.model_copy(
-            update={"handling_height_mm": None, "stillness_median_fixes": 1}
+            update={"handling_height_mm": None, "stillness_median_fixes": 1, "min_handling_s": 0}
         )
     }
 )
-"""The paper's shop without the handling gate, and with eq. 4 on the raw fixes (the scripts'
-stops start and end at the fix they say): most tests here are about everything else."""
+"""The paper's shop without the handling and duration gates, and with eq. 4 on the raw fixes
+(the scripts' stops start and end at the fix they say): most tests here are about everything
+else."""
 CRANE_ID = "crane-1"
 HEIGHT, WIDTH = 240, 320
 Box = tuple[float, float, float, float]
@@ -369,6 +370,41 @@ def test_streaming_waits_for_the_gripper_to_come_down() -> None:
     assert classifier.calls == []
     assert pipeline.counts.streaming_checks == 0
     assert sink.facts == []
+
+
+# --- the duration gate: a handling takes time -------------------------------------------------
+
+
+def shortest_handling(seconds: float) -> Site:
+    return SITE.model_copy(
+        update={"thresholds": SITE.thresholds.model_copy(update={"min_handling_s": seconds})}
+    )
+
+
+def test_a_stop_shorter_than_the_shortest_handling_is_not_classified() -> None:
+    # stop_and_go stands still from 5 s to 14 s: 9 s
+    pipeline, sink, classifier, _ = run(stop_and_go(), site=shortest_handling(10))
+    assert classifier.calls == []
+    assert sink.facts == []
+    assert pipeline.counts.proposals == 1
+    assert pipeline.counts.brief == 1
+    pipeline, sink, classifier, _ = run(stop_and_go(), site=shortest_handling(9))
+    assert len(classifier.calls) == 1
+    assert len(sink.facts) == 1
+    assert pipeline.counts.brief == 0
+
+
+def test_streaming_waits_until_the_stop_has_lasted_the_shortest_handling() -> None:
+    site = shortest_handling(12)
+    _, _, classifier, _ = run(stop_and_go(stop=range(5, 25), end=30), site=site)
+    assert len(classifier.calls) == 1
+    pipeline, _, classifier, decided = run(
+        stop_and_go(stop=range(5, 25), end=30), streaming=STREAMING, site=site
+    )
+    # checked from the fix 12 s into the stop on (at 17 s), not from its fourth (at 8 s)
+    assert pipeline.counts.streaming_checks > 0
+    assert [d.closed_at for d in decided] == [at(18)]
+    assert [d.streaming for d in decided] == [True]
 
 
 def test_the_observer_is_told_of_every_classification_none_included() -> None:

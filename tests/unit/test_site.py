@@ -398,6 +398,7 @@ def test_camera_source_is_redacted_in_the_public_view() -> None:
         "delta_mm": 800.0,
         "handling_height_mm": None,
         "stillness_median_fixes": 5,
+        "min_handling_s": 8.0,
     }
 
 
