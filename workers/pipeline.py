@@ -10,10 +10,11 @@ Paper section 3.2 end to end, one time step at a time (DESIGN.md, "The data flow
 4. when a proposal closes, one clip per camera that saw the crane in at least
    ``MIN_VIEW_FRAMES`` of the interval's frames (``CLIP_FRAMES`` crops sampled evenly,
    ``sample_positions``) goes to the activity classifier, which fuses the views; a grasp or a
-   release becomes an ``ActivityObserved`` fact at t_act (``representative_time``, eq. 5) with
-   the coordinates of the fix at t_act and the fused probability as confidence. A crane hidden
-   for a stretch of its stop (``Proposal.longest_hidden``: reaching into a furnace) handled
-   while hidden: t_act is then the middle of that stretch (``observed_fact``). The crops taken
+   release becomes an ``ActivityObserved`` fact at t_act (``representative_time``, eq. 5) at
+   the median (x, y) of the stand's fixes, with the fused probability as confidence; one made
+   before a furnace, the press or the exit is placed inside it (``observed_fact``). A crane
+   hidden for a stretch of its stop (``Proposal.longest_hidden``: reaching into a furnace)
+   handled while hidden: t_act is then the middle of that stretch. The crops taken
    at a proposal's outliers (one-view sightings elsewhere that were not the crane,
    ``Proposal.outliers``) are no part of its clips.
 
@@ -61,6 +62,7 @@ an injected ``ActivityClassifier`` (the ONNX one in process, a Celery task, a fa
 from __future__ import annotations
 
 import math
+import statistics
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
@@ -344,22 +346,27 @@ def observed_fact(
 ) -> ActivityObserved:
     """The primitive at t_act, with a deterministic id: eq. 5 over the fixes, or, when the
     crane was hidden for a stretch of its stop (``Proposal.longest_hidden``: inside a furnace,
-    at the press), the middle of that stretch, at the last fix before it (where the crane was
-    last seen going in). If that fix stands before a furnace, the forging station or the exit
-    of the site (``Site.reached_into``), the crane reached into it: the primitive is placed
-    inside, at ``Region.reach_point`` (no camera sees where; a piece released at the door
-    would lie in the yard)."""
+    at the press), the middle of that stretch.
+
+    Where: a crane seen throughout stands where the median (x, y) of its fixes puts it (it
+    stands still, and one view alone places it metres off now and then), at the height of the
+    fix at t_act; a hidden one where it was last seen going in. If that stands before a
+    furnace, the forging station or the exit of the site (``Site.reached_into``), the crane
+    reached into it with its trolley: the primitive is placed inside, at
+    ``Region.reach_point`` (no camera sees where; a piece released at the door would lie in
+    the yard, and nothing is set down in front of a furnace's door)."""
     if hidden is None:
         t_act = representative_time(fixes)
         fix = min(fixes, key=lambda f: abs((f.time - t_act).total_seconds()))
+        x, y = statistics.median(f.x for f in fixes), statistics.median(f.y for f in fixes)
     else:
         vanished, reappeared = hidden
         t_act = vanished + (reappeared - vanished) / 2
         # the log keeps times to the millisecond: the id must be the one the stored time gives
         t_act = t_act.replace(microsecond=t_act.microsecond // 1000 * 1000)
         fix = max((f for f in fixes if f.time <= vanished), key=lambda f: f.time)
-    x, y = fix.x, fix.y
-    region = None if hidden is None else site.reached_into(x, y)
+        x, y = fix.x, fix.y
+    region = site.reached_into(x, y)
     if region is not None:
         x, y = region.reach_point(x)
     return ActivityObserved(

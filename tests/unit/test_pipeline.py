@@ -9,6 +9,7 @@ test here checks that the step it returns carries the localizer's assignment.
 
 from __future__ import annotations
 
+import statistics
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
@@ -214,7 +215,7 @@ def test_a_ten_second_stop_is_classified_once_from_the_clips_of_the_cameras_that
     assert len(sink.telemetry) == 20
 
 
-def test_the_fact_is_at_t_act_at_the_fix_of_t_act_decided_when_the_crane_moved_on() -> None:
+def test_the_fact_is_at_t_act_where_its_fixes_put_the_crane_decided_when_it_moved_on() -> None:
     script = stop_and_go()
     _, sink, _, decided = run(script)
     [(fact, decision)] = sink.facts
@@ -224,7 +225,8 @@ def test_the_fact_is_at_t_act_at_the_fix_of_t_act_decided_when_the_crane_moved_o
     fix = next(f for f in fixes if f.time == t_act)
     assert isinstance(fact, ActivityObserved)
     assert (fact.time, fact.crane, fact.activity) == (t_act, CRANE_ID, "grasp")
-    assert (fact.x, fact.y, fact.z) == (fix.x, fix.y, fix.z)
+    median = statistics.median(f.x for f in fixes), statistics.median(f.y for f in fixes)
+    assert (fact.x, fact.y, fact.z) == (*median, fix.z)  # the height of t_act's fix
     assert fact.confidence == pytest.approx(0.95)
     assert fact.id == keyed_event_id(SITE.name, CRANE_ID, "ActivityObserved", t_act)
     assert decided == [decision]
@@ -234,6 +236,19 @@ def test_the_fact_is_at_t_act_at_the_fix_of_t_act_decided_when_the_crane_moved_o
     assert 0.001 <= decision.processing_s < 5.0  # the decoding charged to the step, and more
     assert decision.decided_at == at(15) + timedelta(seconds=decision.processing_s)
     assert decision.classification_s <= decision.processing_s
+
+
+def test_one_view_placing_the_crane_metres_off_at_t_act_does_not_move_the_fact() -> None:
+    fixes = [
+        CranePosition(time=at(k), crane=CRANE_ID, x=27000.0 + 20 * (k % 2), y=8000.0, z=1800.0)
+        for k in range(9)
+    ]
+    # the gripper's lowest fix (t_act), seen by one far view 3 m off along its line of sight
+    fixes[4] = fixes[4].model_copy(update={"x": 30000.0, "z": 200.0, "quality": "single_view"})
+    fused = {"grasp": 0.9, "release": 0.05, "none": 0.05}
+    fact = observed_fact(SITE, CRANE_ID, fixes, ActivityDecision("grasp", 0.9, fused, (fused,)))
+    assert fact.time == at(4)
+    assert (fact.x, fact.y, fact.z) == (27020.0, 8000.0, 200.0)
 
 
 def test_a_crane_hidden_at_its_stop_handled_in_the_middle_of_the_stretch_it_was_hidden() -> None:
@@ -266,8 +281,9 @@ def test_a_crane_hidden_before_a_furnace_handled_inside_it_half_way_through_its_
     region = site.region_at(fact.x, fact.y)
     assert region is not None
     assert region.name == "furnace-3"
-    # seen the whole time, it handled where it was seen, before the door
-    assert observed_fact(site, CRANE_ID, fixes, decision, None).y < 17000.0
+    # seen the whole time before the door, it reached in all the same
+    seen_throughout = observed_fact(site, CRANE_ID, fixes, decision, None)
+    assert (seen_throughout.x, seen_throughout.y) == (27000.0, 19900.0)
     # hidden in the middle of the yard, nothing to reach into: where it was last seen
     yard = [f.model_copy(update={"y": f.y - 8000.0}) for f in fixes]
     assert observed_fact(site, CRANE_ID, yard, decision, (at(2), at(40))).y == 8800.0
