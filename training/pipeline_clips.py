@@ -11,11 +11,11 @@ most bridged furnace handlings ``none`` and many far parked stands grasps or rel
 these clips are cut as training data too.
 
 ``extract_pipeline_clips`` runs the real pipeline over a generated run (the shipped pose model,
-SORT, the localizer, the proposal rule and the handling gate, exactly as ``sim evaluate`` does)
-and keeps, for every proposal the pipeline would classify, the view clips it would classify:
-the same cameras and the same sampled frames, but cut at the training crops' wider stored
-window (``STORED_SIDE_FACTOR``, ``STORED_SIZE``) so training can jitter it, with the matched
-detections' keypoints for KPGA's attention. The classifier itself is not run: what the
+SORT, the localizer, the proposal rule and the handling and duration gates, exactly as ``sim
+evaluate`` does) and keeps, for every proposal the pipeline would classify, the view clips it
+would classify: the same cameras and the same sampled frames, but cut at the training crops'
+wider stored window (``STORED_SIDE_FACTOR``, ``STORED_SIZE``) so training can jitter it, with
+the matched detections' keypoints for KPGA's attention. The classifier itself is not run: what the
 pipeline proposes does not depend on it.
 
 Labels come from the run's truth: a proposal of crane C over [start, end] is a grasp (release)
