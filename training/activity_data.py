@@ -279,8 +279,8 @@ def read_clips(dataset: Path, split: str) -> ClipSet:
 def read_training_clips(datasets: Sequence[Path]) -> ClipSet:
     """The training split of every dataset in ``datasets``, each clip once.
 
-    Datasets cut from the same days share clips: the truth-cut ones are identical, and two
-    proposal rules find many of the same stands. A clip whose record is already in an earlier
+    Datasets cut from the same days share clips: the truth-cut ones are identical, and so is
+    every stand two proposal rules make alike. A clip whose record is already in an earlier
     dataset (the same run, crane, camera, interval and sampled frames, cut the same way) is
     left out, so training on several datasets does not count their common clips twice."""
     if not datasets:
