@@ -12,6 +12,7 @@ file (and line).
 
 from __future__ import annotations
 
+import bisect
 import functools
 import json
 from collections.abc import Collection, Generator
@@ -106,6 +107,25 @@ class RunRecording:
     path: Path
     cameras: tuple[CameraRecording, ...]
     intervals: tuple[StationaryInterval, ...]
+
+    def cameras_seeing(self, crane_id: str, instant: datetime) -> tuple[str, ...]:
+        """The cameras whose frame nearest ``instant`` shows the crane, by the annotations: in
+        the frame and not hidden behind other geometry (however little of it: a sliver at the
+        frame's edge counts)."""
+        seeing = []
+        for camera in self.cameras:
+            times = camera.times
+            if not times:
+                continue
+            k = bisect.bisect_left(times, instant)
+            nearest = min(
+                (i for i in (k - 1, k) if 0 <= i < len(times)),
+                key=lambda i: abs((times[i] - instant).total_seconds()),
+            )
+            annotation = camera.frames[nearest].crane(crane_id)
+            if annotation is not None and not annotation.occluded:
+                seeing.append(camera.camera_id)
+        return tuple(seeing)
 
 
 def _jsonl(path: Path) -> list[dict[str, Any]]:

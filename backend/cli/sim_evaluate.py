@@ -17,7 +17,9 @@ by the real FSM (``backend.domain.projection.fold``) and the derived events scor
   to close (the closing frame's time minus the true instant), the perception of that frame,
   clip generation, classification, and the FSM update (the fold's mean seconds per fact);
 - ``pipeline``: telemetry, proposals, classifications, facts, rejected facts;
-- ``events``: detected and true derived events by type, and Fails per 100 true handling events;
+- ``events``: detected and true derived events by type, Fails per 100 true handling events, and
+  the true handlings by how many cameras showed the crane at its instant
+  (``truth_handlings_by_views``, ``{"0": n, "1": n, ...}``, from the run's annotations);
 - ``corrections``: the twin operator's recoveries (``sim.operator``): each Fail is corrected from
   the truth ``delay_s`` later, as the paper's validation corrected its 34 Fails by hand, so that
   one misclassification costs its own events and not the rest of the run. ``corrections=False``
@@ -66,6 +68,7 @@ from backend.domain.suggestions import Recovery
 from backend.domain.timestamps import format_time, to_ms
 from sim.mes_feed import FeedError, mes_facts
 from sim.operator import DEFAULT_DELAY_S, SuggestionCheck, TrueShop, corrected_fold
+from sim.recording import RecordingError, read_run
 from workers.activity import ActivityDecision, ActivityModelError, OnnxActivityClassifier
 from workers.pipeline import (
     ActivityClassifier,
@@ -120,7 +123,9 @@ class RunEvaluation:
     telemetry: list[CranePosition]
     classifications: list[dict[str, Any]]
     """Every classified interval (``SitePipeline.on_classified``), as JSON objects."""
-    """None: no corrections were made (``corrections=False``)."""
+    handling_views: tuple[int, ...] = ()
+    """Per true grasp or release, how many cameras showed its crane at its instant
+    (``RunRecording.cameras_seeing``): a handling no camera saw can only be inferred."""
 
     @property
     def realtime_factor(self) -> float:
@@ -157,6 +162,10 @@ class RunEvaluation:
             "fails_per_100_handling": round(100 * detected["Fail"] / handling, 3)
             if handling
             else None,
+            "truth_handlings_by_views": {
+                str(n): self.handling_views.count(n)
+                for n in range(max(self.handling_views, default=0) + 1)
+            },
         }
         return out
 
@@ -254,6 +263,12 @@ class RunEvaluation:
             lines.append("Operator corrections: none (every Fail stands)")
         if events["fails_per_100_handling"] is not None:
             lines.append(f"Fails per 100 handling events: {events['fails_per_100_handling']:.1f}")
+        if self.handling_views:
+            by_views = events["truth_handlings_by_views"]
+            lines.append(
+                f"True handlings whose crane no camera showed: {by_views['0']} of "
+                f"{len(self.handling_views)}; one camera only: {by_views.get('1', 0)}"
+            )
         lines.append(
             f"Throughput: {self.shop_s:.0f} s of shop time in {self.wall_s:.1f} s "
             f"({self.realtime_factor:.1f}x real time)"
@@ -327,6 +342,15 @@ def evaluate_run(
         raise EvaluateRunError(str(exc)) from exc
     truth = [event for _, event in read_jsonl(truth_path, parse_derived)]
     try:
+        recording = read_run(run_dir)
+    except RecordingError as exc:
+        raise EvaluateRunError(str(exc)) from exc
+    views = tuple(
+        len(recording.cameras_seeing(e.crane, e.time))
+        for e in truth
+        if e.type in ("Grasp", "Release") and e.crane is not None
+    )
+    try:
         registered = mes_facts(facts_path)
     except FeedError as exc:
         raise EvaluateRunError(str(exc)) from exc
@@ -380,6 +404,7 @@ def evaluate_run(
         operator_delay_s=operator_delay_s if operator is not None else None,
         telemetry=sink.telemetry,
         classifications=classifications,
+        handling_views=views,
     )
 
 

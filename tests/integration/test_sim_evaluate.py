@@ -122,6 +122,17 @@ def test_the_folded_facts_are_mes_registrations_and_well_formed_detected_primiti
     assert events["detected"]["Incoming"] == events["truth"]["Incoming"] == len(registered)
 
 
+def test_the_true_handlings_are_counted_by_how_many_cameras_showed_their_crane(
+    closing: tuple[dict[str, Any], Path],
+) -> None:
+    # the short run ends before its first handling: nothing to count, and nothing invented
+    # (which cameras show a crane at an instant: tests/unit/test_recording_views.py)
+    report, _ = closing
+    truth = report["events"]["truth"]
+    assert truth.get("Grasp", 0) + truth.get("Release", 0) == 0
+    assert report["events"]["truth_handlings_by_views"] == {"0": 0}
+
+
 def test_the_trace_holds_every_position_and_every_classification(
     closing: tuple[dict[str, Any], Path], run_dir: Path
 ) -> None:
