@@ -120,6 +120,7 @@ class RunEvaluation:
     suggestion_checks: list[SuggestionCheck]
     """Per correction, whether the API's suggestions offered it, and at which rank."""
     operator_delay_s: float | None
+    """None: no corrections were made (``corrections=False``)."""
     telemetry: list[CranePosition]
     classifications: list[dict[str, Any]]
     """Every classified interval (``SitePipeline.on_classified``), as JSON objects."""
