@@ -28,7 +28,8 @@ height) lies at or below it, or if it has none, or if the crane was hidden for a
 The duration gate: the gripper coming down, closing or opening and rising again takes time, so
 a stand shorter than the site's ``thresholds.min_handling_s`` is not classified either (nor
 checked while streaming). Such stands are a crane slowing down, or one-view jitter breaking a
-stop into pieces: on the twin's training days, 203 of the 671 stands without a handling were
+stop into pieces: among the pipeline stands of the activity dataset's training days (its
+``pipeline-*.jsonl`` records: start, end, label), 203 of the 671 without a handling were
 shorter than 8 s, and 1 of the 226 with one.
 
 The crops are cut the way ``training.activity_data`` cut the training clips from the true

@@ -130,8 +130,9 @@ thresholds:
   # Eq. 4 is tested on the median of each crane's last 5 fixes (1: the raw fixes, as the
   # paper): one far camera alone places a crane with metres of jitter.
   stillness_median_fixes: 5
-  # A grasp or a release takes the tongs down and up again: on the twin's training days 1 of 226
-  # handling stands was shorter than 8 s, and 203 of 671 stands without one.
+  # A grasp or a release takes the tongs down and up again: among the pipeline stands of the
+  # activity dataset's training days (DATA/pipeline-*.jsonl: start, end, label; models/activity.md)
+  # 1 of 226 with a handling was shorter than 8 s, and 203 of 671 without one.
   min_handling_s: 8
 # Floor localization: left unset, triangulation with each camera's P when every camera has one
 # (on the twin its median error is a third of the paper's eq. 2-3, bench/localization.py), else
