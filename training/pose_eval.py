@@ -7,7 +7,8 @@ frame of every camera of each run (a ``dropped`` frame is black and a ``frozen``
 older image under a newer frame's ground truth, so neither measures the model), every
 ``every_nth`` frame if asked, and scores it against the twin's 2-D ground truth with
 ``training.pose_metrics``: per class box and keypoint mAP@0.5 and box precision and recall at
-``conf_threshold``. The estimator runs at ``detection_threshold`` (0.001, as Ultralytics'
+``conf_threshold``, and box recall at any score by object size (the ceiling of the box AP, and
+which objects hold it down). The estimator runs at ``detection_threshold`` (0.001, as Ultralytics'
 ``val``): AP ranks every detection, and a higher threshold would cut the precision-recall curve
 short. The runs must come from seeds outside the training set (``training.pose_runs``:
 ``EVALUATION_SEED``); nothing here can check that, so the report names the runs.
@@ -136,6 +137,11 @@ class PoseEvaluation:
                 f"{e.name} {_pixels(e.median_px)} (n={e.count})" for e in crane.keypoint_errors
             )
             lines.append(f"crane keypoint median error, box-matched detections: {errors}")
+        for c in self.classes:
+            sizes = ", ".join(
+                f"{r.label} {_figure(r.recall)} (n={r.instances})" for r in c.box_recall_by_size
+            )
+            lines.append(f"{c.name} box recall at any score, by the box's narrow side: {sizes}")
         return "\n".join(lines)
 
 

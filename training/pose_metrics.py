@@ -50,7 +50,10 @@ confidence threshold (box matching: matching in score order means a prediction's
 depend on the predictions scored below it, so thresholding after matching is exact). It also
 keeps, for predictions matched by box, the pixel distance of each keypoint slot to its labelled
 ground truth, reported as a median per slot (how far off a localization built on the keypoints
-would start); as in OKS, the predicted keypoint's confidence is not consulted.
+would start); as in OKS, the predicted keypoint's confidence is not consulted. And per size
+class of the ground truth (its box's narrow side: under 8, 8-16, 16-32, 32 px or more), the
+share some prediction took by box at any score (``SizeRecall``): the highest recall the box AP
+can reach among such objects, so a low AP says whether small objects or others hold it down.
 """
 
 from __future__ import annotations
@@ -95,6 +98,8 @@ SYMMETRIC_SLOTS: Final[Mapping[int, tuple[int, int]]] = {CRANE: (1, 2)}
 """Slot pairs that are one unordered pair: the crane's arm tips (module docstring)."""
 RECALL_POINTS: Final = np.linspace(0.0, 1.0, 101)
 """COCO's recall thresholds (``recThrs``)."""
+SIZE_BINS_PX: Final = (8.0, 16.0, 32.0)
+"""Edges of the size classes ``SizeRecall`` reports, by a box's narrow side in pixels."""
 
 
 # --- similarities and matching -------------------------------------------------------------------
@@ -286,6 +291,39 @@ class KeypointError:
 
 
 @dataclass(frozen=True)
+class SizeRecall:
+    """Of the ground truth objects whose box's narrow side is in ``[low_px, high_px)``, the
+    share some prediction matched by box at any score: the most recall AP can reach there."""
+
+    low_px: float
+    high_px: float | None
+    """None: no upper edge."""
+    instances: int
+    matched: int
+
+    @property
+    def label(self) -> str:
+        if self.low_px == 0:
+            return f"under {self.high_px:g} px"
+        if self.high_px is None:
+            return f"{self.low_px:g} px or more"
+        return f"{self.low_px:g}-{self.high_px:g} px"
+
+    @property
+    def recall(self) -> float | None:
+        return self.matched / self.instances if self.instances else None
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "low_px": self.low_px,
+            "high_px": self.high_px,
+            "instances": self.instances,
+            "matched": self.matched,
+            "recall": self.recall,
+        }
+
+
+@dataclass(frozen=True)
 class ClassMetrics:
     """One class's row of Table 3, and what it was computed from."""
 
@@ -309,6 +347,8 @@ class ClassMetrics:
     """Box recall at ``conf_threshold``; None without ground truth."""
     keypoint_errors: tuple[KeypointError, ...]
     """Per slot of the class, over box-matched predictions at ``conf_threshold``."""
+    box_recall_by_size: tuple[SizeRecall, ...] = ()
+    """Box recall at any score per size class (``SIZE_BINS_PX``): where the misses are."""
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -326,6 +366,7 @@ class ClassMetrics:
             "keypoint_median_error_px": {
                 e.name: {"median_px": e.median_px, "count": e.count} for e in self.keypoint_errors
             },
+            "box_recall_by_size": [r.to_json() for r in self.box_recall_by_size],
         }
 
 
@@ -342,6 +383,9 @@ class _ClassTally:
     images: int = 0
     instances: int = 0
     keypoint_instances: int = 0
+    size_instances: IntArray = field(default_factory=lambda: np.zeros(len(SIZE_BINS_PX) + 1, int))
+    size_matched: IntArray = field(default_factory=lambda: np.zeros(len(SIZE_BINS_PX) + 1, int))
+    """Per size class (``SIZE_BINS_PX``): ground truth objects, and those matched by box."""
 
 
 def _joined(parts: list[Any], empty: NDArray[Any]) -> NDArray[Any]:
@@ -388,12 +432,16 @@ class PoseMetrics:
         tally.images += bool(len(truth))
         tally.instances += len(truth)
         tally.keypoint_instances += int(has_keypoints.sum())
+        sides = truth.boxes_xyxy[:, 2:] - truth.boxes_xyxy[:, :2]
+        size_class = np.searchsorted(SIZE_BINS_PX, sides.min(axis=1), side="right")
+        np.add.at(tally.size_instances, size_class, 1)
         count = len(predicted)
         if not count:
             return
         scores = predicted.scores
         iou = box_iou(predicted.boxes_xyxy, truth.boxes_xyxy)
         box_match = greedy_match(scores, iou, self.iou_threshold)
+        np.add.at(tally.size_matched, size_class[box_match[box_match >= 0]], 1)
 
         kept = np.flatnonzero(has_keypoints)
         orders = [predicted.keypoints]
@@ -475,6 +523,16 @@ class PoseMetrics:
             precision=hits / shown if shown else None,
             recall=hits / tally.instances if tally.instances else None,
             keypoint_errors=tuple(slot_errors),
+            box_recall_by_size=tuple(
+                SizeRecall(low, high, int(n), int(m))
+                for low, high, n, m in zip(
+                    (0.0, *SIZE_BINS_PX),
+                    (*SIZE_BINS_PX, None),
+                    tally.size_instances,
+                    tally.size_matched,
+                    strict=True,
+                )
+            ),
         )
 
     def summary(self, conf_threshold: float = 0.25) -> tuple[ClassMetrics, ...]:

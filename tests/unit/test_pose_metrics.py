@@ -307,6 +307,26 @@ def test_median_keypoint_error_per_slot_over_box_matched_cranes() -> None:
     assert [(e.median_px, e.count) for e in errors] == [(2.0, 3), (2.0, 3), (None, 0)]
 
 
+def test_box_recall_by_size_counts_each_object_by_its_boxs_narrow_side_at_any_score() -> None:
+    thin = (CRANE, (10.0, 10.0, 16.0, 40.0), [(13.0, 12.0, 2)])  # 6 x 30 px: under 8
+    square = (CRANE, (300.0, 300.0, 316.0, 316.0), [(308.0, 302.0, 2)])  # 16 px: 16-32
+    metrics = PoseMetrics()
+    # The thin crane's box is found, one pixel too wide on each side (IoU 6/8), at a score
+    # below the P/R threshold; the 100 x 50 crane's box is missed by half its width.
+    metrics.add(
+        predictions(
+            (CRANE, (9.0, 10.0, 17.0, 40.0), 0.05, [(13.0, 12.0)]),
+            crane_at(0.9, shift=(50, 0)),
+        ),
+        truth(thin, crane_truth(), square),
+    )
+    metrics.add(predictions(), truth(thin))
+    sizes = metrics.class_metrics(CRANE).box_recall_by_size
+    assert [s.label for s in sizes] == ["under 8 px", "8-16 px", "16-32 px", "32 px or more"]
+    assert [(s.instances, s.matched) for s in sizes] == [(2, 1), (0, 0), (1, 0), (1, 0)]
+    assert [s.recall for s in sizes] == [0.5, None, 0.0, 0.0]
+
+
 def test_empty_frames_count_as_images_but_not_per_class() -> None:
     metrics = PoseMetrics()
     metrics.add(predictions(), truth())
@@ -428,8 +448,13 @@ def test_table_and_json_name_the_figures_and_the_paper(tmp_path: Path) -> None:
     assert lines[2].split() == ["crane", "1.000", "1.000", "1.000", "1.000", "2", "2", "0.988"]
     assert lines[3].split() == ["door", "-", "0.000", "0.000", "0.000", "2", "2", "0.995"]
     assert "gripper_centre 0.0 px (n=2)" in evaluation.table()
+    assert lines[-2].startswith("crane box recall at any score, by the box's narrow side: ")
+    assert lines[-1].startswith("door box recall at any score, by the box's narrow side: ")
     report = json.loads(json.dumps(evaluation.to_json()))
     assert report["classes"]["crane"]["box_map50"] == 1.0
+    crane_sizes = report["classes"]["crane"]["box_recall_by_size"]
+    assert sum(s["instances"] for s in crane_sizes) == 2
+    assert sum(s["matched"] for s in crane_sizes) == 2
     assert report["classes"]["door"]["precision"] is None
     assert report["paper_map50"] == PAPER_MAP50
     assert report["runs"] == [str(run)]
