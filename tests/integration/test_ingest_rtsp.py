@@ -1,12 +1,13 @@
 """`forgetrace ingest` reading a site's three cameras live from a real RTSP server on loopback.
 
 The server is GStreamer's (``tests/support/rtsp_server.py``, under the system interpreter), one
-process with one mount per camera, serving the short twin run's videos (``short_demo_run``)
-looped. The videos are cut (stream copy, at a keyframe) to start ``CUT_S`` seconds in, so that a
-crane's stationary interval closes within the first seconds of streaming and a fact arrives
-quickly. The site file names ``rtsp://viewer:PASSWORD@127.0.0.1:PORT/cN`` as the cameras'
-sources; ingest runs embedded in live mode against the real API (uvicorn in a thread, SQLite)
-with an ingest token, and writes its cameras' health to ``--health-file``.
+process with one mount per camera, serving the videos of the twin run that holds crane-1's
+first grasp (``demo_run_with_a_grasp``) looped. The videos are cut (stream copy, at a keyframe)
+to start ``CUT_S`` seconds in, shortly before that grasp's stationary interval, so a fact
+arrives within a minute of streaming. The site file names
+``rtsp://viewer:PASSWORD@127.0.0.1:PORT/cN`` as the cameras' sources; ingest runs embedded in
+live mode against the real API (uvicorn in a thread, SQLite) with an ingest token, and writes
+its cameras' health to ``--health-file``.
 
 - Telemetry and ``ActivityObserved`` facts arrive in the store.
 - The server is killed (SIGKILL) mid-stream: the health file shows every camera offline, and
@@ -53,9 +54,15 @@ INSTALL = (
     "gstreamer1.0-plugins-ugly gstreamer1.0-libav ffmpeg"
 )
 CAMERAS = ("c1", "c2", "c3")
-CUT_S = 40
-"""Where the served videos start in the 90 s run: crane-1 stands still until about 53 s and then
-moves, closing its proposal (``tests.sim_run``; the run keys a frame every 10 s)."""
+CUT_S = 110
+"""Where the served videos start in the 240 s run: crane-1 comes to a stop over WP1 at about
+122 s, takes it up at 152 s and moves off at about 166 s, closing its proposal
+(``tests.support.twin_runs``; the run keys a frame every 10 s). All three cameras see that stop,
+so its proposal does not hang on how one far view's fixes jitter: the 90 s run's stop that this
+test used before was a crane parked 62 m from c1, which c1 alone saw, and a better pose model
+kept seeing it there as it drove off."""
+FACT_WITHIN_S = 90
+"""The stop closes about 58 s into the stream (two fixes of median lag included)."""
 SECRET = "s3cret-pw"
 OFFLINE = {"down", "connecting"}
 STALE_MARGIN = timedelta(seconds=1.5)
@@ -103,7 +110,7 @@ class MultiMountServer:
 
 @pytest.fixture(scope="module")
 def served_videos(
-    short_demo_run: Path, tmp_path_factory: pytest.TempPathFactory
+    demo_run_with_a_grasp: Path, tmp_path_factory: pytest.TempPathFactory
 ) -> dict[str, Path]:
     """Each camera's video from ``CUT_S`` on, the H.264 stream copied (no re-encoding)."""
     ffmpeg = shutil.which("ffmpeg")
@@ -117,7 +124,7 @@ def served_videos(
     videos = {}
     for camera in CAMERAS:
         videos[camera] = folder / f"{camera}.mp4"
-        source = short_demo_run / "cameras" / f"{camera}.mp4"
+        source = demo_run_with_a_grasp / "cameras" / f"{camera}.mp4"
         subprocess.run(
             [ffmpeg, "-hide_banner", "-loglevel", "error", "-y", "-ss", str(CUT_S),
              "-i", str(source), "-c", "copy", str(videos[camera])],
@@ -134,8 +141,8 @@ def server(served_videos: dict[str, Path], tmp_path: Path) -> Iterator[MultiMoun
 
 
 @pytest.fixture
-def site(short_demo_run: Path) -> Site:
-    return load_site(short_demo_run / "site.yaml")
+def site(demo_run_with_a_grasp: Path) -> Site:
+    return load_site(demo_run_with_a_grasp / "site.yaml")
 
 
 @pytest.fixture
@@ -153,18 +160,10 @@ def backend(store: EventStore, site: Site, tmp_path: Path) -> Iterator[tuple[Liv
 
 
 def rtsp_site_file(run: Path, urls: dict[str, str], path: Path) -> Path:
-    """The run's calibrated site with each camera's stream (with credentials) as its source.
-
-    A fact must arrive within seconds whatever the accuracy (the grasping model labels every
-    stop), so the site keeps none of what makes stops rarer but truer: no handling gate (the
-    short run's cranes stand with their grippers up) and no travel heights (a crane parked at
-    the far end of c1's view, placed at its travel height, jitters by more than theta from
-    frame to frame; at height 0 it is clamped to the floorplan's end and stands still)."""
+    """The run's calibrated site, gates and heights as generated, with each camera's stream
+    (with credentials) as its source. (The grasping model labels every stop it is given; the
+    grasp's stop comes down to the workpiece, so the handling gate lets it through.)"""
     document = yaml.safe_load((run / "site.yaml").read_text())
-    document["thresholds"].pop("handling_height_mm", None)
-    for crane in document["cranes"]:
-        crane.pop("travel_height_mm", None)
-        crane.pop("max_height_mm", None)
     for camera in document["cameras"]:
         camera["source"] = urls[camera["id"]].replace("rtsp://", f"rtsp://viewer:{SECRET}@", 1)
     path.write_text(yaml.safe_dump(document, sort_keys=False))
@@ -197,7 +196,7 @@ def facts(store: EventStore) -> list[ActivityObserved]:
 
 def test_live_rtsp_ingest_survives_the_server_dying_and_coming_back(
     server: MultiMountServer,
-    short_demo_run: Path,
+    demo_run_with_a_grasp: Path,
     site: Site,
     store: EventStore,
     backend: tuple[LiveBackend, str],
@@ -205,7 +204,7 @@ def test_live_rtsp_ingest_survives_the_server_dying_and_coming_back(
     tmp_path: Path,
 ) -> None:
     live, secret = backend
-    site_file = rtsp_site_file(short_demo_run, server.start(), tmp_path / "site.yaml")
+    site_file = rtsp_site_file(demo_run_with_a_grasp, server.start(), tmp_path / "site.yaml")
     spool, log, health = tmp_path / "spool", tmp_path / "ingest.log", tmp_path / "health.json"
     env = dict(os.environ, FORGETRACE_INGEST_TOKEN=secret)
     env.pop("FORGETRACE_BROKER_URL", None)
@@ -224,7 +223,9 @@ def test_live_rtsp_ingest_survives_the_server_dying_and_coming_back(
     try:
         wait_until(lambda: running() and all_cameras(health, {"live"}), "every camera live", 30)
         wait_until(lambda: running() and len(positions(store, site)) >= 5, "telemetry", 20)
-        wait_until(lambda: running() and bool(facts(store)), "an ActivityObserved fact", 40)
+        wait_until(
+            lambda: running() and bool(facts(store)), "an ActivityObserved fact", FACT_WITHIN_S
+        )
 
         server.kill()
         killed_at = datetime.now(UTC)
