@@ -3,9 +3,10 @@
 One short ``demo`` day with seed 1002 (the training days are seeds 101-116), generated with its
 calibrated site, then ``forgetrace sim localize`` and ``forgetrace train pose-eval`` over it.
 The bounds are floors that today's model clears on this day (see ``models/pose.md``), so a
-worse model or a broken pipeline fails here: the doors meet issue 4's 0.95, the cranes and the
-localization do not yet (`forgetrace sim localize` on it prints a median xy near 420 mm;
-the target is 150).
+worse model or a broken pipeline fails here. The doors and the localization meet issue 4's
+targets (box and keypoint mAP 0.95; xy median under 150 mm, mean under 250 mm; no identity
+swap): `forgetrace sim localize` on this day prints a median xy of 90 mm and a mean of 131 mm
+for the model of 2026-12-18. The crane boxes do not meet theirs yet.
 """
 
 from __future__ import annotations
@@ -45,13 +46,18 @@ def test_cranes_are_placed_within_todays_floor_without_swaps(
     assert report["steps"] == DURATION_S
     assert isinstance(report["both_roles_frames"], int)
     assert report["both_roles_frames"] >= 30
-    assert report["reported_frames"] == report["both_roles_frames"]
+    # A crane coming into view is reported once its SORT track is confirmed, a few frames
+    # after a camera first shows it: on this day crane-2 comes back into c3's view at 194 s
+    # and c1's at 196 s, and has its first position at 198 s (41 of the 43 frames reported).
+    reported = report["reported_frames"]
+    assert isinstance(reported, int)
+    assert reported >= 0.9 * report["both_roles_frames"]
     xy = report["xy_error_mm"]
     z = report["z_error_mm"]
     assert isinstance(xy, dict)
     assert isinstance(z, dict)
-    assert xy["median"] < 600
-    assert xy["mean"] < 700
+    assert xy["median"] < 150
+    assert xy["mean"] < 250
     assert z["median"] < 300
     assert report["identity_errors"] == 0
     throughput = report["throughput"]
