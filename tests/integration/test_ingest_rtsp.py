@@ -16,8 +16,10 @@ its cameras' health to ``--health-file``.
   counted) and telemetry resumes, with positions timed after the restart.
 - SIGTERM: exit 0, nothing left in the spool; the password appears in no log or health line.
 
-The stream's timeline is the wall clock; nothing here depends on accuracy. Every wait is a poll
-with a deadline. A missing system piece fails the test, naming it.
+The stream's timeline is the wall clock. Nothing here depends on the classifier's accuracy (a
+grasping model labels every stop it is given); the shipped pose model need only place crane-1
+at the grasp's stop, which all three cameras show. Every wait is a poll with a deadline. A
+missing system piece fails the test, naming it.
 """
 
 from __future__ import annotations
