@@ -20,6 +20,10 @@ by the real FSM (``backend.domain.projection.fold``) and the derived events scor
 - ``events``: detected and true derived events by type, Fails per 100 true handling events, and
   the true handlings by how many cameras showed the crane at its instant
   (``truth_handlings_by_views``, ``{"0": n, "1": n, ...}``, from the run's annotations);
+- ``crane_eda_by_place``: the crane EDA's true events split by the smallest site region they
+  happened in (``backend.domain.metrics.crane_eda_by_place``), each with how many were matched
+  within 10 s and 33 s and how many no camera, or one camera only, showed: which places the
+  misses come from (a furnace's inside, a station one far camera sees);
 - ``corrections``: the twin operator's recoveries (``sim.operator``): each Fail is corrected from
   the truth ``delay_s`` later, as the paper's validation corrected its 34 Fails by hand, so that
   one misclassification costs its own events and not the rest of the run. ``corrections=False``
@@ -38,8 +42,8 @@ import json
 import math
 import time
 from collections import Counter
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +62,8 @@ from backend.domain.metrics import (
     DEFAULT_TOLERANCES_S,
     EntityKind,
     EvaluationReport,
+    PlaceEda,
+    crane_eda_by_place,
     evaluate,
     matched_pairs,
     quantile,
@@ -82,6 +88,10 @@ from workers.pose import PoseEstimator, PoseModelError
 from workers.proposal import Proposal
 from workers.sinks import CollectingSink
 from workers.sources import SourceError
+
+PLACE_TOLERANCES_S: tuple[float, ...] = (10.0, 33.0)
+"""The tolerances of the per-place split: issue 5's two (33 s is the paper's Δt)."""
+UNPLACED = "unplaced"
 
 
 class EvaluateRunError(RuntimeError):
@@ -127,6 +137,10 @@ class RunEvaluation:
     handling_views: tuple[int, ...] = ()
     """Per true grasp or release, how many cameras showed its crane at its instant
     (``RunRecording.cameras_seeing``): a handling no camera saw can only be inferred."""
+    places: tuple[PlaceEda, ...] = ()
+    """The crane EDA's true events by the site region they happened in (``PLACE_TOLERANCES_S``)."""
+    views_of: Mapping[int, int] = field(default_factory=dict)
+    """``handling_views`` by index into ``truth``."""
 
     @property
     def realtime_factor(self) -> float:
@@ -168,7 +182,21 @@ class RunEvaluation:
                 for n in range(max(self.handling_views, default=0) + 1)
             },
         }
+        out["crane_eda_by_place"] = {
+            "tolerances_s": list(PLACE_TOLERANCES_S),
+            "places": [self._place_json(place) for place in self.places],
+        }
         return out
+
+    def _place_json(self, place: PlaceEda) -> dict[str, Any]:
+        views = [self.views_of[i] for i in place.truth_indices if i in self.views_of]
+        return {
+            "place": place.place,
+            "truth": place.truth_count,
+            "matched": list(place.matched),
+            "seen_by_no_camera": views.count(0),
+            "seen_by_one_camera": views.count(1),
+        }
 
     def _suggestion_figures(self) -> dict[str, Any]:
         """How often the first (or any of the first three) recovery suggestion was the
@@ -270,6 +298,18 @@ class RunEvaluation:
                 f"True handlings whose crane no camera showed: {by_views['0']} of "
                 f"{len(self.handling_views)}; one camera only: {by_views.get('1', 0)}"
             )
+        if self.places:
+            within = " / ".join(f"{t:g} s" for t in PLACE_TOLERANCES_S)
+            lines.append(
+                f"Crane events by place, matched within {within} "
+                "(of them, seen by no camera, by one camera):"
+            )
+            for place in data["crane_eda_by_place"]["places"]:
+                matched = " / ".join(str(m) for m in place["matched"])
+                lines.append(
+                    f"  {place['place']:<16} {matched} of {place['truth']} "
+                    f"({place['seen_by_no_camera']}, {place['seen_by_one_camera']})"
+                )
         lines.append(
             f"Throughput: {self.shop_s:.0f} s of shop time in {self.wall_s:.1f} s "
             f"({self.realtime_factor:.1f}x real time)"
@@ -300,6 +340,15 @@ def _recovery_json(recovery: Recovery | CraneRecovered) -> dict[str, Any]:
         "x": recovery.x,
         "y": recovery.y,
     }
+
+
+def place_name(site: Site, event: DerivedEvent) -> str:
+    """The name of the smallest site region holding ``event``'s position (a furnace, not the
+    yard around it); ``UNPLACED`` for an event without a position or outside every region."""
+    if event.x is None or event.y is None:
+        return UNPLACED
+    region = site.region_at(event.x, event.y)
+    return region.name if region is not None else UNPLACED
 
 
 def _require(path: Path, what: str) -> Path:
@@ -346,11 +395,11 @@ def evaluate_run(
         recording = read_run(run_dir)
     except RecordingError as exc:
         raise EvaluateRunError(str(exc)) from exc
-    views = tuple(
-        len(recording.cameras_seeing(e.crane, e.time))
-        for e in truth
+    views_of = {
+        i: len(recording.cameras_seeing(e.crane, e.time))
+        for i, e in enumerate(truth)
         if e.type in ("Grasp", "Release") and e.crane is not None
-    )
+    }
     try:
         registered = mes_facts(facts_path)
     except FeedError as exc:
@@ -384,6 +433,9 @@ def evaluate_run(
     fsm_s = (time.perf_counter() - began) / max(1, len(facts))
     tolerances = tuple(tolerances_s)
     report = evaluate(truth, folded.derived, tolerances)
+    places = crane_eda_by_place(
+        truth, folded.derived, lambda e: place_name(site, e), PLACE_TOLERANCES_S
+    )
     rows = latency_rows(truth, folded.derived, sink.facts, max(tolerances))
     return RunEvaluation(
         run=run_dir.name,
@@ -405,7 +457,9 @@ def evaluate_run(
         operator_delay_s=operator_delay_s if operator is not None else None,
         telemetry=sink.telemetry,
         classifications=classifications,
-        handling_views=views,
+        handling_views=tuple(views_of.values()),
+        places=places,
+        views_of=views_of,
     )
 
 

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Literal, TypeAlias
 
@@ -276,6 +276,45 @@ def eda_curve(
             detected_count=len(scored_detected),
         )
         for tolerance_s in tolerances_s
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class PlaceEda:
+    """Crane EDA over the true events at one place: where the misses are."""
+
+    place: str
+    truth_count: int
+    matched: tuple[int, ...]
+    """Matched true events at each tolerance, in the order given."""
+    truth_indices: tuple[int, ...]
+    """The place's true events (indices into the truth sequence)."""
+
+
+def crane_eda_by_place(
+    truth: Sequence[DerivedEvent],
+    detected: Sequence[DerivedEvent],
+    place_of: Callable[[DerivedEvent], str],
+    tolerances_s: Iterable[float],
+) -> tuple[PlaceEda, ...]:
+    """The crane EDA's true events split by ``place_of`` (a region name, say), each place with
+    how many of its events the whole run's matching paired at each tolerance: the matching is
+    the one ``eda_curve`` counts, so the places' matched counts add up to its. Places in order
+    of first appearance in the truth."""
+    scored_truth, scored_detected = _scored_for(truth, detected, "crane")
+    groups = _key_groups(scored_truth, scored_detected)
+    matched_at = [{i for i, _ in _match_groups(groups, _tolerance_ms(t))} for t in tolerances_s]
+    by_place: dict[str, list[int]] = {}
+    for item in scored_truth:
+        by_place.setdefault(place_of(truth[item.index]), []).append(item.index)
+    return tuple(
+        PlaceEda(
+            place=place,
+            truth_count=len(indices),
+            matched=tuple(sum(1 for i in indices if i in matched) for matched in matched_at),
+            truth_indices=tuple(sorted(indices)),
+        )
+        for place, indices in by_place.items()
     )
 
 

@@ -131,6 +131,7 @@ def test_the_true_handlings_are_counted_by_how_many_cameras_showed_their_crane(
     truth = report["events"]["truth"]
     assert truth.get("Grasp", 0) + truth.get("Release", 0) == 0
     assert report["events"]["truth_handlings_by_views"] == {"0": 0}
+    assert report["crane_eda_by_place"] == {"tolerances_s": [10.0, 33.0], "places": []}
 
 
 def test_the_trace_holds_every_position_and_every_classification(

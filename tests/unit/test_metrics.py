@@ -19,6 +19,7 @@ from backend.domain.metrics import (
     EntityKind,
     Latency,
     LocalizationError,
+    crane_eda_by_place,
     detection_latency,
     eda_curve,
     evaluate,
@@ -185,6 +186,37 @@ def test_empty_cases(
     truth: list[DerivedEvent], detected: list[DerivedEvent], expected: float, kind: EntityKind
 ) -> None:
     assert eda_at(truth, detected, kind, 60) == expected
+
+
+def test_the_crane_eda_splits_by_place_and_its_parts_add_up_to_the_whole() -> None:
+    truth = [
+        grasp(100, x=60000.0, y=17000.0),  # at the press
+        release(200, x=5000.0, y=19000.0),  # in furnace 1
+        grasp(300, x=61000.0, y=17500.0),  # the press again
+        ev("Incoming", 50, workpiece="WP12", x=1000.0, y=1000.0),  # not a crane event
+    ]
+    detected = [grasp(105), release(260), grasp(330)]  # 5 s, 60 s and 30 s late
+
+    def place(event: DerivedEvent) -> str:
+        assert event.x is not None
+        return "press" if event.x > 50000 else "furnace-1"
+
+    press, furnace = crane_eda_by_place(truth, detected, place, [10, 33])
+    assert (press.place, press.truth_count, press.matched, press.truth_indices) == (
+        "press",
+        2,
+        (1, 2),
+        (0, 2),
+    )
+    assert (furnace.place, furnace.truth_count, furnace.matched) == ("furnace-1", 1, (0, 0))
+    whole = eda_curve(truth, detected, "crane", [10, 33])
+    assert [p.matched for p in whole] == [1, 2]
+    assert [p.truth_count for p in whole] == [press.truth_count + furnace.truth_count] * 2
+
+
+def test_no_crane_event_in_the_truth_means_no_place() -> None:
+    truth = [ev("Incoming", 0, workpiece="WP11", x=1.0, y=1.0)]
+    assert crane_eda_by_place(truth, [grasp(5)], lambda e: "yard", [33]) == ()
 
 
 def test_eda_point_to_json_writes_whole_seconds_as_integers() -> None:
