@@ -421,6 +421,13 @@ class AssociationSettings:
     """How long an unseen crane is still reported (at its last position, 'predicted')."""
     binding_memory_s: float = 30.0
     """How long a track's binding to a crane is remembered after the track was last seen."""
+    separation_share: float = 0.5
+    """Neighbours on a rail are placed at least this share of the site's ``rail_separation_mm``
+    apart (the rest is room for one-view noise). Without it the rail order is all that keeps
+    two cranes apart: on the twin's paper-1003 day c1 and c2 saw crane-2 carry a workpiece
+    past where crane-1, unseen for two minutes, could have come back, and gave those views to
+    crane-1, 33 mm ahead of crane-2 as c3 placed it: 75 identity errors in 80 s
+    (``forgetrace sim localize``), none with half the twin's 6 m."""
 
 
 @dataclass(frozen=True)
@@ -502,7 +509,8 @@ class CraneLocalizer:
         + rebinding_cost_mm per observation moved off what its track was bound to (a crane
           or none)
 
-    subject to: the x order of every rail holds (with unseen cranes at their last reported
+    subject to: the x order of every rail holds, neighbours at least ``separation_share`` of
+    the site's ``rail_separation_mm`` apart (with unseen cranes at their last reported
     position); no crane moves further from its last multi-view fix than ``max_speed_mm_s``
     times the time since then plus ``gate_slack_mm``; no set of views disagrees by more than
     ``max_residual_mm``. Views of one role only (two longitudinal cameras facing each other,
@@ -555,6 +563,8 @@ class CraneLocalizer:
                 )
             orders[rail] = tuple(members if given is None else given)
         self._orders = tuple(o for o in orders.values() if len(o) > 1)
+        separation = self.site.rail_separation_mm or 0.0
+        self._min_gap_mm = self.settings.separation_share * separation
         width = self.site.floorplan.width_mm
         self._prior_x = {
             crane: width * (k + 0.5) / len(order)
@@ -929,7 +939,8 @@ class CraneLocalizer:
         return np.array(found)
 
     def _order_holds(self, placed_x: Mapping[str, float]) -> bool:
-        """Every rail's cranes in their x order (unplaced cranes at their last position)."""
+        """Every rail's cranes in their x order, neighbours at least ``_min_gap_mm`` apart
+        (unplaced cranes at their last position)."""
         for order in self._orders:
             xs = [
                 placed_x[c]
@@ -938,7 +949,7 @@ class CraneLocalizer:
                 for c in order
             ]
             known = [x for x in xs if x is not None]
-            if any(b <= a for a, b in itertools.pairwise(known)):
+            if any(b <= a or b - a < self._min_gap_mm for a, b in itertools.pairwise(known)):
                 return False
         return True
 

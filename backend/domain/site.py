@@ -277,6 +277,14 @@ class Site(_SiteModel):
             "this order is their identity); a rail not listed keeps the cranes' order above."
         ),
     )
+    rail_separation_mm: float | None = Field(
+        default=None,
+        gt=0,
+        description=(
+            "The closest two neighbouring cranes of one rail set come along x (their bridges "
+            "and bumpers); the localizer never places two neighbours much closer than this."
+        ),
+    )
 
     @field_validator("time_zone")
     @classmethod

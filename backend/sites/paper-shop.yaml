@@ -95,6 +95,9 @@ cranes:
 # works the low-x end (furnace 1), crane-1 the forging end.
 rail_order:
   bay-1: [crane-2, crane-1]
+# Their bridges and bumpers keep the two cranes at least 6 m apart along x (the twin's
+# min_separation_mm).
+rail_separation_mm: 6000
 furnace_doors:
   - id: door-1
     furnace: furnace-1

@@ -502,9 +502,30 @@ def test_a_crane_unseen_for_minutes_is_not_free_to_be_anywhere() -> None:
         return fact.crane
 
     assert first_sighting_goes_to(localizer()) == "crane-2"
-    assert first_sighting_goes_to(localizer(unseen_motion_s=1e9)) == "crane-1", (
+    # (without the rail separation, which alone would refuse crane-1 2 m from crane-2)
+    unbridged = SITE.model_copy(update={"rail_separation_mm": None})
+    uncapped = CraneLocalizer(
+        unbridged, x_order=X_ORDER, settings=AssociationSettings(unseen_motion_s=1e9)
+    )
+    assert first_sighting_goes_to(uncapped) == "crane-1", (
         "uncapped, the long-unseen crane is the cheaper explanation"
     )
+
+
+def test_neighbours_on_a_rail_are_never_placed_closer_than_their_bridges_allow() -> None:
+    # two cranes seen 2 m apart along x: their bridges cannot be, so one sighting is no crane
+    behind = (20_000.0, 8_000.0, 1_800.0)
+    ahead = (22_000.0, 14_000.0, 1_800.0)
+    tracks = sightings({"a": behind, "b": ahead}, ("c1", "c3"))
+    unbridged = SITE.model_copy(update={"rail_separation_mm": None})
+    free = CraneLocalizer(unbridged, x_order=X_ORDER)
+    placed = {f.crane: f.x for f in free.step(T0, tracks)}
+    assert placed == pytest.approx({"crane-2": behind[0], "crane-1": ahead[0]}, abs=1.0)
+
+    assert SITE.rail_separation_mm == 6_000.0  # the paper shop's
+    apart = CraneLocalizer(SITE, x_order=X_ORDER)  # neighbours at least 3 m apart
+    xs = sorted(f.x for f in apart.step(T0, tracks))
+    assert len(xs) == 1 or xs[1] - xs[0] >= 3_000.0
 
 
 def test_a_one_view_positions_noise_grows_with_its_distance_from_the_camera() -> None:
