@@ -426,7 +426,7 @@ class AssociationSettings:
     apart (the rest is room for one-view noise). Without it the rail order is all that keeps
     two cranes apart: on the twin's paper-1003 day c1 and c2 saw crane-2 carry a workpiece
     past where crane-1, unseen for two minutes, could have come back, and gave those views to
-    crane-1, 33 mm ahead of crane-2 as c3 placed it: 75 identity errors in 80 s
+    crane-1, 55 mm ahead of crane-2 as c3 placed it: 75 identity errors in 80 s
     (``forgetrace sim localize``), none with half the twin's 6 m."""
 
 
