@@ -427,7 +427,8 @@ class AssociationSettings:
     two cranes apart: on the twin's paper-1003 day c1 and c2 saw crane-2 carry a workpiece
     past where crane-1, unseen for two minutes, could have come back, and gave those views to
     crane-1, 55 mm ahead of crane-2 as c3 placed it: 75 identity errors in 80 s
-    (``forgetrace sim localize``), none with half the twin's 6 m."""
+    (``forgetrace sim localize``). With half the twin's 6 m that episode is gone; 7 errors
+    remain that day, from a shorter one."""
 
 
 @dataclass(frozen=True)
