@@ -134,13 +134,16 @@ class RunEvaluation:
     telemetry: list[CranePosition]
     classifications: list[dict[str, Any]]
     """Every classified interval (``SitePipeline.on_classified``), as JSON objects."""
-    handling_views: tuple[int, ...] = ()
-    """Per true grasp or release, how many cameras showed its crane at its instant
-    (``RunRecording.cameras_seeing``): a handling no camera saw can only be inferred."""
     places: tuple[PlaceEda, ...] = ()
     """The crane EDA's true events by the site region they happened in (``PLACE_TOLERANCES_S``)."""
     views_of: Mapping[int, int] = field(default_factory=dict)
-    """``handling_views`` by index into ``truth``."""
+    """Per true grasp or release (its index into ``truth``), how many cameras showed its crane
+    at its instant (``RunRecording.cameras_seeing``): a handling no camera saw can only be
+    inferred."""
+
+    @property
+    def handling_views(self) -> tuple[int, ...]:
+        return tuple(self.views_of.values())
 
     @property
     def realtime_factor(self) -> float:
@@ -457,7 +460,6 @@ def evaluate_run(
         operator_delay_s=operator_delay_s if operator is not None else None,
         telemetry=sink.telemetry,
         classifications=classifications,
-        handling_views=tuple(views_of.values()),
         places=places,
         views_of=views_of,
     )
