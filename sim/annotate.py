@@ -7,6 +7,10 @@ Two classes, as the paper's pose estimator:
   crane that hangs below the bridge and that the keypoints belong to; bridge, trolley and ropes
   are left out because they span the whole image and say nothing about the grasp. Keypoints:
   gripper centre (the tong hinge), left arm tip, right arm tip (left towards smaller y).
+  A rendered frame also gives each crane its visible box (``visible_box``, ``sim.visibility``):
+  around the pixels that show the assembly, as a person labelling the image would draw it.
+  Datasets and the box AP use that one (``Annotation.labelled_box_px``); a crane no pixel
+  shows counts as occluded (``Annotation.nothing_shown``).
 - ``door``: the box is the projected door opening (between the site's left and right edge,
   floor to ``height_mm``). Keypoints: the opening's bottom corners, left edge and right edge,
   which are the site's ``furnace_doors`` floor points, so a homography maps them straight back.
@@ -23,7 +27,7 @@ it, and the keypoint's own part, within the tolerance, never does).
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any, Literal
@@ -34,8 +38,11 @@ from numpy.typing import NDArray
 from backend.domain.site import Site
 from backend.domain.timestamps import format_time
 from sim.camera import PinholeCamera
+from sim.mesh import Mesh
 from sim.scene import gripper_assembly
 from sim.state import ShopSnapshot
+
+Box = tuple[float, float, float, float]
 
 OCCLUSION_TOLERANCE_MM = 300.0
 CRANE_KEYPOINTS = ("gripper_centre", "left_arm_tip", "right_arm_tip")
@@ -78,11 +85,25 @@ class Annotation:
     box_px: tuple[float, float, float, float]
     """(x0, y0, x1, y1), clipped to the frame."""
     keypoints: tuple[Keypoint, ...]
+    visible_box_px: tuple[float, float, float, float] | None = None
+    """(x0, y0, x1, y1) around the pixels that show the object (``sim.visibility``), clipped to
+    the frame and to ``box_px``; None where the render did not measure it (doors, files written
+    before it) or where nothing of the object shows."""
+    nothing_shown: bool = False
+    """The render measured the object and no pixel of the frame shows it (written
+    ``"visible_box": null``)."""
+
+    @property
+    def labelled_box_px(self) -> tuple[float, float, float, float]:
+        """The box a person labelling the image would draw: around what it shows where the
+        render measured that, else the projected box. Datasets and the box AP use this one."""
+        return self.visible_box_px if self.visible_box_px is not None else self.box_px
 
     @property
     def occluded(self) -> bool:
-        """Hidden from this camera: every keypoint in the frame is behind other geometry."""
-        return occluded(k.visibility for k in self.keypoints)
+        """Hidden from this camera: no pixel shows it, or every keypoint in the frame is behind
+        other geometry."""
+        return self.nothing_shown or occluded(k.visibility for k in self.keypoints)
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> Annotation:
@@ -91,10 +112,16 @@ class Annotation:
             for name, x, y, v in data["keypoints"]
         )
         x0, y0, x1, y1 = (float(v) for v in data["box"])
-        return cls(data["class"], str(data["id"]), (x0, y0, x1, y1), keypoints)
+        visible = None
+        if data.get("visible_box") is not None:
+            v0, w0, v1, w1 = (float(v) for v in data["visible_box"])
+            visible = (v0, w0, v1, w1)
+        nothing_shown = "visible_box" in data and data["visible_box"] is None
+        box = (x0, y0, x1, y1)
+        return cls(data["class"], str(data["id"]), box, keypoints, visible, nothing_shown)
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        record: dict[str, Any] = {
             "class": self.kind,
             "id": self.object_id,
             "box": [round(v, 2) for v in self.box_px],
@@ -102,6 +129,11 @@ class Annotation:
                 [k.name, round(k.x_px, 2), round(k.y_px, 2), k.visibility] for k in self.keypoints
             ],
         }
+        if self.visible_box_px is not None:
+            record["visible_box"] = [round(v, 2) for v in self.visible_box_px]
+        elif self.nothing_shown:
+            record["visible_box"] = None
+        return record
 
 
 def frame_record(
@@ -163,6 +195,8 @@ class Target:
     outline_mm: NDArray[np.float64]
     keypoints_mm: NDArray[np.float64]
     names: tuple[str, ...]
+    mesh: Mesh | None = None
+    """The object's own geometry, for its visible box (``sim.visibility``); None for doors."""
 
 
 def targets(site: Site, snapshot: ShopSnapshot) -> list[Target]:
@@ -171,8 +205,10 @@ def targets(site: Site, snapshot: ShopSnapshot) -> list[Target]:
     for crane in snapshot.cranes:
         left, right = crane.arm_tips
         keypoints = np.array([crane.gripper_centre, left, right])
-        outline = gripper_assembly(crane).vertices
-        found.append(Target("crane", crane.crane_id, outline, keypoints, CRANE_KEYPOINTS))
+        assembly = gripper_assembly(crane)
+        found.append(
+            Target("crane", crane.crane_id, assembly.vertices, keypoints, CRANE_KEYPOINTS, assembly)
+        )
     for door in site.furnace_doors:
         (lx, ly), (rx, ry) = door.left, door.right
         outline = np.array(
@@ -199,8 +235,14 @@ def annotate_targets(
     camera: PinholeCamera,
     depth: DepthView | None,
     offset_px: tuple[float, float] = (0.0, 0.0),
+    visible: Mapping[str, Box | None] | None = None,
 ) -> list[Annotation]:
-    """``targets`` as ``camera`` shows them, shifted by the frame's vibration ``offset_px``."""
+    """``targets`` as ``camera`` shows them, shifted by the frame's vibration ``offset_px``.
+
+    ``visible`` holds, by object id, the box around the pixels that show an object (true-camera
+    pixels before the vibration; ``sim.visibility``), None for one no pixel shows. An object it
+    names gets that box, or is marked ``nothing_shown`` where nothing of it shows in the frame.
+    """
     if not found:
         return []
     outlines = [t.outline_mm for t in found]
@@ -241,5 +283,23 @@ def annotate_targets(
             v_px = float(v) if math.isfinite(v) else 0.0
             marks.append(Keypoint(name, u_px, v_px, visibility))
         box = (float(x0), float(y0), float(x1), float(y1))
-        annotations.append(Annotation(target.kind, target.object_id, box, tuple(marks)))
+        shown = None
+        measured = visible.get(target.object_id) if visible is not None else None
+        if measured is not None:
+            dx, dy = offset_px
+            # within the projected box: the fill's pixel rounding may reach a pixel beyond it
+            shown = clipped_box(
+                (
+                    max(measured[0] + dx, x0),
+                    max(measured[1] + dy, y0),
+                    min(measured[2] + dx, x1),
+                    min(measured[3] + dy, y1),
+                ),
+                w,
+                h,
+            )
+        nothing_shown = visible is not None and target.object_id in visible and shown is None
+        annotations.append(
+            Annotation(target.kind, target.object_id, box, tuple(marks), shown, nothing_shown)
+        )
     return annotations

@@ -76,11 +76,13 @@ class PinholeCamera:
     @property
     def projection_matrix(self) -> Array:
         """P = K [R | t], 3x4 (ignores distortion)."""
-        return self.intrinsics @ np.hstack([self.rotation, self.translation[:, None]])
+        matrix: Array = self.intrinsics @ np.hstack([self.rotation, self.translation[:, None]])
+        return matrix
 
     def to_camera(self, points_mm: Array) -> Array:
         """(N, 3) floorplan points to (N, 3) camera-frame points."""
-        return np.asarray(points_mm, dtype=float) @ self.rotation.T + self.translation
+        points: Array = np.asarray(points_mm, dtype=float) @ self.rotation.T + self.translation
+        return points
 
     def project(self, points_mm: Array) -> tuple[Array, Array]:
         """(N, 3) floorplan points to ((N, 2) pixels, (N,) depth in mm along the optical axis).

@@ -21,9 +21,12 @@ three keypoint slots laid out so that one ``flip_idx`` is right for both:
 A horizontal flip keeps slot 0 (the gripper centre, or the padding) and swaps the left and right
 slots. Frames whose status is ``dropped`` (black) or ``frozen`` (a repeated old image: a
 duplicate at best) are skipped; ``include_dropped`` keeps the dropped ones as background images
-with empty label files. Boxes are clipped to the frame; an object with nothing left in it is
-dropped, and so is one the camera cannot see (``Annotation.occluded``: all its keypoints in the
-frame hidden, as the far crane behind the near one's bridge).
+with empty label files. A crane's box is the one a person labelling the image would draw,
+around what it shows of the gripper assembly (``Annotation.labelled_box_px``: the render's
+visible box, the projected box in files written before it). Boxes are clipped to the frame; an
+object with nothing left in it is dropped, and so is one the camera cannot see
+(``Annotation.occluded``: all its keypoints in the frame hidden, as the far crane behind the
+near one's bridge).
 
 **Activity clips** (``export_activity_clips``; the classifier of issue 5, paper 3.2.2, eq. 7-11):
 for every closed stationary interval of ``truth/intervals.jsonl`` and every camera that saw the
@@ -194,7 +197,7 @@ def yolo_label_lines(annotations: Sequence[Annotation], width_px: int, height_px
     for a in annotations:
         if a.occluded:
             continue
-        box = clipped_box(a.box_px, width_px, height_px)
+        box = clipped_box(a.labelled_box_px, width_px, height_px)
         if box is None:
             continue
         x0, y0, x1, y1 = box

@@ -7,7 +7,8 @@ scenario, a seed and a duration, ``generate`` writes::
     DIR/cameras/<cam>.mp4            one H.264 video per camera (sim.video)
     DIR/cameras/<cam>.frames.jsonl   each frame's time and status (ok, dropped, frozen)
     DIR/truth/events.jsonl ...       sim.truth's files: events, facts, cranes, workpieces, intervals
-    DIR/truth/annotations/<cam>.jsonl  per frame, the 2-D boxes and keypoints (sim.annotate)
+    DIR/truth/annotations/<cam>.jsonl  per frame, the 2-D boxes (projected and visible) and
+                                       keypoints (sim.annotate)
     DIR/truth/cameras.json           the TRUE camera matrices (K, R, t, distortion, P)
     DIR/truth/survey.yaml            the measured landmarks the calibration used (sim.survey)
     DIR/truth/calibration_report.json  how well each calibration fits, and how far from the truth

@@ -224,6 +224,7 @@ def _undistort(
 class DistortionMap:
     """An undistorted canvas camera and the maps that turn its image into the true camera's."""
 
+    camera: PinholeCamera
     canvas_camera: PinholeCamera
     map1: NDArray[np.int16] | None
     map2: NDArray[np.uint16] | None
@@ -231,7 +232,7 @@ class DistortionMap:
     @classmethod
     def for_camera(cls, camera: PinholeCamera, margin_px: int = 3) -> DistortionMap:
         if not any(camera.distortion):
-            return cls(camera, None, None)
+            return cls(camera, camera, None, None)
         w, h = camera.width_px, camera.height_px
         k = camera.intrinsics
         us, vs = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
@@ -258,7 +259,27 @@ class DistortionMap:
         map1, map2 = cv2.convertMaps(
             (u - left).astype(np.float32), (v - top).astype(np.float32), cv2.CV_16SC2
         )
-        return cls(canvas_camera, map1, map2)
+        return cls(camera, canvas_camera, map1, map2)
+
+    def to_image(self, canvas_px: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(N, 2) canvas pixels to the (N, 2) true-camera pixels that show them."""
+        canvas_px = np.asarray(canvas_px, dtype=float)
+        if self.map1 is None:
+            return canvas_px.copy()
+        k = self.canvas_camera.intrinsics
+        # a point on each pixel's ray, in the camera frame, then back to the floorplan
+        rays = np.stack(
+            [
+                (canvas_px[:, 0] - k[0, 2]) / k[0, 0],
+                (canvas_px[:, 1] - k[1, 2]) / k[1, 1],
+                np.ones(len(canvas_px)),
+            ],
+            axis=1,
+        )
+        cam = self.camera
+        points = (rays * 1000.0 - cam.translation) @ cam.rotation
+        pixels, _ = cam.project(points)
+        return pixels
 
     def apply(self, image: NDArray[np.uint8]) -> NDArray[np.uint8]:
         """The canvas image as the true (distorted) camera sees it."""

@@ -7,7 +7,7 @@ whenever a door's opening changes (cached by the doors' open fractions). Per fra
 cranes and workpieces (a few hundred faces) are rasterized over that cache with the depth test
 (``sim.raster``); the canvas is remapped through the lens distortion, then ``sim.effects``
 applies the realism, and ``sim.annotate`` writes the 2-D ground truth, shifted with the
-frame's vibration.
+frame's vibration, each crane's visible box measured by ``sim.visibility``.
 
 ``Frame.status`` is ``ok``, ``dropped`` (a black frame: the camera sent nothing; the video keeps
 its constant frame rate so frame index and time stay tied, and the timestamps file says which
@@ -32,6 +32,7 @@ from sim.mesh import Mesh, box, concat
 from sim.raster import Canvas, DistortionMap
 from sim.scene import door_meshes, dynamic_scene, static_scene
 from sim.state import ShopSnapshot
+from sim.visibility import VisibilityProbe
 
 CHAIN: Vec3 = (30.0, 32.0, 34.0)
 OCCLUDER: Vec3 = (58.0, 60.0, 64.0)
@@ -108,6 +109,7 @@ class CameraView:
         self._doors = Canvas(canvas_camera)
         self._doors_key: tuple[float, ...] | None = None
         self._work = Canvas(canvas_camera)
+        self._probe = VisibilityProbe(self.lens)
         self.effects = CameraEffects(
             realism, camera.width_px, camera.height_px, seed, index, _hot_spots(site, camera)
         )
@@ -151,7 +153,12 @@ class CameraView:
         rng = frame_rng(self.seed, self.index, elapsed_s)
         offset = self.effects.vibration(rng)
         image = self.effects.apply(clean, elapsed_s, rng, offset)
-        annotations = tuple(annotate_targets(found, cam, depth, offset))
+        visible = {
+            t.object_id: self._probe.visible_box(t.mesh, self._work.inv_depth)
+            for t in found
+            if t.mesh is not None
+        }
+        annotations = tuple(annotate_targets(found, cam, depth, offset, visible))
         frame = Frame(cam.camera_id, snapshot.time, "ok", image, offset, annotations, depth)
         self._last = frame
         return frame

@@ -60,12 +60,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Final
+from typing import Any, Final, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sim.annotate import clipped_box, occluded
+from sim.annotate import clipped_box
 from workers.detections import (
     CLASS_NAMES,
     CRANE,
@@ -190,8 +190,14 @@ def average_precision(
 # --- ground truth --------------------------------------------------------------------------------
 
 
-TruthObject = AnnotatedObject
-"""An object of the twin's 2-D ground truth (``sim.annotate.Annotation``), typed structurally."""
+class TruthObject(AnnotatedObject, Protocol):
+    """An object of the twin's 2-D ground truth (``sim.annotate.Annotation``), typed
+    structurally, with the box a labeller draws (``Annotation.labelled_box_px``)."""
+
+    @property
+    def labelled_box_px(self) -> tuple[float, float, float, float]: ...
+    @property
+    def occluded(self) -> bool: ...
 
 
 @dataclass(frozen=True, eq=False)
@@ -237,7 +243,7 @@ class FrameTruth:
         """The frame's ``sim.annotate.Annotation`` values as the model was trained on them.
 
         As ``sim.datasets.yolo_label_lines`` writes the labels: an object the camera cannot see
-        (``sim.annotate.occluded``) left out, boxes clipped to the frame, an object with nothing
+        (``Annotation.occluded``) left out, boxes clipped to the frame, an object with nothing
         left in it dropped, keypoints placed by name in their class's slot
         order (``CLASS_KEYPOINT_NAMES``; a keypoint not given is unlabelled) and clipped to the
         frame, one out of the frame (v = 0) unlabelled.
@@ -249,9 +255,9 @@ class FrameTruth:
             if a.kind not in CLASS_NAMES:
                 raise ValueError(f"unknown annotation class {a.kind!r}")
             class_id = CLASS_NAMES.index(a.kind)
-            if occluded(k.visibility for k in a.keypoints):
+            if a.occluded:
                 continue
-            box = clipped_box(a.box_px, width_px, height_px)
+            box = clipped_box(a.labelled_box_px, width_px, height_px)
             if box is None:
                 continue
             x0, y0, x1, y1 = box

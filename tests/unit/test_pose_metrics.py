@@ -359,6 +359,13 @@ def test_frame_truth_from_annotations_clips_orders_by_name_and_drops_empty_boxes
     )
 
 
+def test_frame_truth_scores_a_crane_by_its_visible_box_where_the_render_measured_it() -> None:
+    tips = (Keypoint("gripper_centre", 20.0, 30.0, 2),)
+    shown = Annotation("crane", "c1", (10.0, 5.0, 30.0, 40.0), tips, (12.0, 20.0, 30.0, 40.0))
+    t = FrameTruth.from_annotations([shown], width_px=64, height_px=48)
+    np.testing.assert_allclose(t.boxes_xyxy, [(12, 20, 30, 40)])
+
+
 # --- evaluation over a run -----------------------------------------------------------------------
 
 START = datetime(2024, 3, 1, 8, 0, tzinfo=UTC)

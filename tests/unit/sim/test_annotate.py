@@ -107,7 +107,7 @@ def test_a_crane_behind_the_forging_press_has_hidden_keypoints(site: Site) -> No
     press_x, press_y = 62500.0, 17150.0
     behind = one_crane(press_x - 9000, press_y + 600, tip_z=1500.0)
     frame = Renderer(site, [camera], Realism.clean()).render(behind)["c2"]
-    crane = by_id(frame.annotations)["crane-1"]
+    crane = by_id(annotate(site, behind, camera, frame.depth))["crane-1"]
     assert any(k.visibility == 1 for k in crane.keypoints)
 
 
@@ -180,6 +180,93 @@ def test_a_frame_record_round_trips_its_annotations(site: Site) -> None:
     for a, b in zip(restored, frame.annotations, strict=True):
         assert [k.visibility for k in a.keypoints] == [k.visibility for k in b.keypoints]
         assert a.box_px == pytest.approx(b.box_px, abs=0.01)
+        if b.kind == "crane":
+            assert b.visible_box_px is not None
+            assert a.visible_box_px == pytest.approx(b.visible_box_px, abs=0.01)
+        else:
+            assert a.visible_box_px is None
+
+
+def test_an_annotation_written_before_visible_boxes_reads_without_one() -> None:
+    old = {"class": "crane", "id": "crane-1", "box": [1, 2, 30, 40], "keypoints": []}
+    annotation = Annotation.from_json(old)
+    assert annotation.visible_box_px is None
+    assert not annotation.nothing_shown
+    assert annotation.labelled_box_px == (1.0, 2.0, 30.0, 40.0)
+
+
+@pytest.mark.parametrize(
+    "distortion", [(0.0, 0.0, 0.0, 0.0, 0.0), (-0.15, 0.03, 0.0, 0.0, 0.0)], ids=["pinhole", "lens"]
+)
+def test_a_crane_in_plain_view_has_a_visible_box_within_a_pixel_of_its_projected_box(
+    site: Site, distortion: tuple[float, float, float, float, float]
+) -> None:
+    camera = replace(default_cameras()[0], distortion=distortion)
+    frame = Renderer(site, [camera], Realism.clean()).render(one_crane(20000, 11400))["c1"]
+    crane = by_id(frame.annotations)["crane-1"]
+    assert crane.visible_box_px is not None
+    assert crane.visible_box_px == pytest.approx(crane.box_px, abs=1.0)
+    assert crane.labelled_box_px == crane.visible_box_px
+
+
+def test_the_visible_box_leaves_out_what_an_occluder_hides(site: Site) -> None:
+    camera = default_cameras()[0]
+    snapshot = one_crane(20000, 11400)
+    crane = snapshot.cranes[0]
+    # a box hiding the hoist block and the top of the shaft, not the hinge or the arms
+    hinge = np.array(crane.gripper_centre)
+    block = hinge + np.array([0.0, 0.0, 1500.0])
+    on_the_way = camera.centre_mm + (block - camera.centre_mm) * 0.5
+    half = np.array([300.0, 300.0, 250.0])
+    blocker = (tuple(on_the_way - half), tuple(on_the_way + half))
+    realism = replace(Realism.clean(), occluders=(blocker,))
+    shown = by_id(Renderer(site, [camera], realism).render(snapshot)["c1"].annotations)["crane-1"]
+    assert [k.visibility for k in shown.keypoints] == [2, 2, 2]
+    assert shown.visible_box_px is not None
+    x0, y0, x1, y1 = shown.box_px
+    v0, w0, v1, w1 = shown.visible_box_px
+    assert w0 > y0 + 3  # the top is hidden
+    assert (v0, v1, w1) == pytest.approx((x0, x1, y1), abs=1.0)  # the rest is not
+
+
+def test_a_crane_no_pixel_shows_is_occluded_with_no_visible_box(site: Site) -> None:
+    camera = default_cameras()[0]
+    snapshot = one_crane(20000, 11400)
+    hinge = np.array(snapshot.cranes[0].gripper_centre)
+    on_the_way = camera.centre_mm + (hinge - camera.centre_mm) * 0.3
+    wall = (tuple(on_the_way - 3000.0), tuple(on_the_way + 3000.0))
+    realism = replace(Realism.clean(), occluders=(wall,))
+    frame = Renderer(site, [camera], realism).render(snapshot)["c1"]
+    crane = by_id(frame.annotations)["crane-1"]
+    assert crane.nothing_shown
+    assert crane.occluded
+    assert crane.visible_box_px is None
+    restored = Annotation.from_json(crane.to_json())
+    assert (restored.nothing_shown, restored.visible_box_px) == (True, None)
+    assert not by_id(annotate(site, snapshot, camera, None))["crane-1"].nothing_shown
+
+
+def test_the_visible_box_shifts_with_the_vibration(site: Site) -> None:
+    snapshot = typical_snapshot()
+    shaky = replace(Realism.clean(), vibration_px=1.5)
+    still = Renderer(site, default_cameras(), Realism.clean(), seed=3).render(snapshot)
+    moved = Renderer(site, default_cameras(), shaky, seed=3).render(snapshot)
+    checked = 0
+    for camera in default_cameras():
+        frame = moved[camera.camera_id]
+        dx, dy = frame.offset_px
+        reference = by_id(still[camera.camera_id].annotations)
+        for annotation in frame.annotations:
+            before = reference[annotation.object_id].visible_box_px
+            if annotation.visible_box_px is None or before is None:
+                continue
+            inside = before[0] >= 2 and before[2] <= camera.width_px - 2
+            if not inside:
+                continue  # clipping at the frame's edge breaks the plain shift
+            expected = (before[0] + dx, before[1] + dy, before[2] + dx, before[3] + dy)
+            assert annotation.visible_box_px == pytest.approx(expected, abs=1e-9)
+            checked += 1
+    assert checked >= 3
 
 
 def test_pinhole_camera_fixture_is_the_paper_layout() -> None:
