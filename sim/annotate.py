@@ -9,8 +9,9 @@ Two classes, as the paper's pose estimator:
   gripper centre (the tong hinge), left arm tip, right arm tip (left towards smaller y).
   A rendered frame also gives each crane its visible box (``visible_box``, ``sim.visibility``):
   around the pixels that show the assembly, as a person labelling the image would draw it.
-  Datasets and the box AP use that one (``Annotation.labelled_box_px``); a crane no pixel
-  shows counts as occluded (``Annotation.nothing_shown``).
+  Datasets and the box AP use the projected box unless asked for the visible one
+  (``Annotation.labelled_box``; ``--boxes visible``): trained and scored on visible boxes, the
+  pose model did no better (``models/pose.md``).
 - ``door``: the box is the projected door opening (between the site's left and right edge,
   floor to ``height_mm``). Keypoints: the opening's bottom corners, left edge and right edge,
   which are the site's ``furnace_doors`` floor points, so a homography maps them straight back.
@@ -43,6 +44,9 @@ from sim.scene import gripper_assembly
 from sim.state import ShopSnapshot
 
 Box = tuple[float, float, float, float]
+BoxKind = Literal["projected", "visible"]
+"""Which box labels a crane: the projection of the whole assembly, or the part the image shows."""
+BOX_KINDS: tuple[BoxKind, ...] = ("projected", "visible")
 
 OCCLUSION_TOLERANCE_MM = 300.0
 CRANE_KEYPOINTS = ("gripper_centre", "left_arm_tip", "right_arm_tip")
@@ -93,17 +97,18 @@ class Annotation:
     """The render measured the object and no pixel of the frame shows it (written
     ``"visible_box": null``)."""
 
-    @property
-    def labelled_box_px(self) -> tuple[float, float, float, float]:
-        """The box a person labelling the image would draw: around what it shows where the
-        render measured that, else the projected box. Datasets and the box AP use this one."""
-        return self.visible_box_px if self.visible_box_px is not None else self.box_px
+    def labelled_box(self, boxes: BoxKind = "projected") -> Box | None:
+        """The box a dataset labels the object with: ``box_px``, or with ``"visible"`` the part
+        the image shows (``box_px`` where the render did not measure it, None where nothing of
+        the object shows)."""
+        if boxes == "projected" or (self.visible_box_px is None and not self.nothing_shown):
+            return self.box_px
+        return self.visible_box_px
 
     @property
     def occluded(self) -> bool:
-        """Hidden from this camera: no pixel shows it, or every keypoint in the frame is behind
-        other geometry."""
-        return self.nothing_shown or occluded(k.visibility for k in self.keypoints)
+        """Hidden from this camera: every keypoint in the frame is behind other geometry."""
+        return occluded(k.visibility for k in self.keypoints)
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> Annotation:

@@ -21,12 +21,11 @@ three keypoint slots laid out so that one ``flip_idx`` is right for both:
 A horizontal flip keeps slot 0 (the gripper centre, or the padding) and swaps the left and right
 slots. Frames whose status is ``dropped`` (black) or ``frozen`` (a repeated old image: a
 duplicate at best) are skipped; ``include_dropped`` keeps the dropped ones as background images
-with empty label files. A crane's box is the one a person labelling the image would draw,
-around what it shows of the gripper assembly (``Annotation.labelled_box_px``: the render's
-visible box, the projected box in files written before it). Boxes are clipped to the frame; an
-object with nothing left in it is dropped, and so is one the camera cannot see
-(``Annotation.occluded``: all its keypoints in the frame hidden, as the far crane behind the
-near one's bridge).
+with empty label files. A crane's box is the projection of its whole gripper assembly, or with
+``boxes="visible"`` the box around what the image shows of it (``Annotation.labelled_box``; a
+crane nothing of which shows is then left out). Boxes are clipped to the frame; an object with
+nothing left in it is dropped, and so is one the camera cannot see (``Annotation.occluded``: all
+its keypoints in the frame hidden, as the far crane behind the near one's bridge).
 
 **Activity clips** (``export_activity_clips``; the classifier of issue 5, paper 3.2.2, eq. 7-11):
 for every closed stationary interval of ``truth/intervals.jsonl`` and every camera that saw the
@@ -70,7 +69,7 @@ import yaml
 from numpy.typing import NDArray
 
 from backend.domain.timestamps import format_time
-from sim.annotate import CRANE_KEYPOINTS, Annotation, clipped_box
+from sim.annotate import CRANE_KEYPOINTS, Annotation, BoxKind, clipped_box
 from sim.recording import (
     LABELS,
     CameraRecording,
@@ -191,13 +190,19 @@ class YoloPoseSummary:
         }
 
 
-def yolo_label_lines(annotations: Sequence[Annotation], width_px: int, height_px: int) -> list[str]:
+def yolo_label_lines(
+    annotations: Sequence[Annotation],
+    width_px: int,
+    height_px: int,
+    boxes: BoxKind = "projected",
+) -> list[str]:
     """The label file's lines for one image (see the module docstring for the layout)."""
     lines = []
     for a in annotations:
         if a.occluded:
             continue
-        box = clipped_box(a.labelled_box_px, width_px, height_px)
+        labelled = a.labelled_box(boxes)
+        box = clipped_box(labelled, width_px, height_px) if labelled is not None else None
         if box is None:
             continue
         x0, y0, x1, y1 = box
@@ -252,6 +257,7 @@ def export_yolo_pose(
     include_dropped: bool = False,
     image_format: Literal["jpg", "png"] = "jpg",
     overwrite: bool = False,
+    boxes: BoxKind = "projected",
 ) -> YoloPoseSummary:
     """Write the runs' frames as an Ultralytics YOLO pose dataset into ``out``."""
     if every_nth < 1:
@@ -278,7 +284,7 @@ def export_yolo_pose(
                 stem = f"{_safe(run.name)}_{_safe(camera.camera_id)}_{index:06d}"
                 height, width = image.shape[:2]
                 shown = frame.annotations if frame.status == "ok" else ()
-                lines = yolo_label_lines(shown, width, height)
+                lines = yolo_label_lines(shown, width, height, boxes)
                 target = out / "images" / part / f"{stem}.{image_format}"
                 if not cv2.imwrite(str(target), image, params):
                     raise DatasetError(f"{target}: OpenCV could not write the image")

@@ -166,7 +166,7 @@ def _truth_of_tracks(tracks: Sequence[Track], annotations: Sequence[Annotation])
         return {}
     iou = iou_matrix(
         np.array([t.box_xyxy for t in live]),
-        np.array([a.labelled_box_px for a in cranes], dtype=float),
+        np.array([a.box_px for a in cranes], dtype=float),
     )
     found = {}
     for i, track in enumerate(live):

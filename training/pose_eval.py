@@ -32,6 +32,7 @@ from typing import Any, Final
 import cv2
 
 from backend.cli.common import fail
+from sim.annotate import BoxKind
 from sim.recording import RecordedFrame, RecordingError, read_run
 from training.pose_metrics import (
     IOU_THRESHOLD,
@@ -70,6 +71,8 @@ class PoseEvaluation:
     every_nth: int
     conf_threshold: float
     detection_threshold: float
+    boxes: BoxKind
+    """Which crane boxes the model was scored against (``sim.annotate.BoxKind``)."""
     frames: int
     """Frames scored (``ok``, every ``every_nth``)."""
     skipped_frames: dict[str, int]
@@ -88,6 +91,7 @@ class PoseEvaluation:
             "every_nth": self.every_nth,
             "conf_threshold": self.conf_threshold,
             "detection_threshold": self.detection_threshold,
+            "boxes": self.boxes,
             "iou_threshold": IOU_THRESHOLD,
             "oks_threshold": OKS_THRESHOLD,
             "frames": self.frames,
@@ -175,6 +179,7 @@ def evaluate_pose(
     max_detections: int = DEFAULT_MAX_DETECTIONS,
     estimator: PoseEstimator | None = None,
     progress: Callable[[str], None] | None = None,
+    boxes: BoxKind = "projected",
 ) -> PoseEvaluation:
     """Score ``model`` on the ``ok`` frames of ``runs`` (module docstring).
 
@@ -204,7 +209,9 @@ def evaluate_pose(
             for index, bgr in camera.images(wanted):
                 rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)  # OpenCV decodes BGR; models see RGB
                 height, width = rgb.shape[:2]
-                truth = FrameTruth.from_annotations(wanted[index].annotations, width, height)
+                truth = FrameTruth.from_annotations(
+                    wanted[index].annotations, width, height, boxes=boxes
+                )
                 metrics.add(estimator.detect(rgb), truth)
             if progress is not None:
                 progress(f"{recording.name}/{camera.camera_id}: {len(wanted)} frames scored")
@@ -214,6 +221,7 @@ def evaluate_pose(
         every_nth=every_nth,
         conf_threshold=conf_threshold,
         detection_threshold=detection_threshold,
+        boxes=boxes,
         frames=metrics.frames,
         skipped_frames=skipped,
         classes=metrics.summary(conf_threshold),
@@ -238,6 +246,7 @@ def command(args: argparse.Namespace) -> int:
             # A parser built without add_arguments may lack the optional flags; use defaults.
             conf_threshold=getattr(args, "conf", DEFAULT_CONF_THRESHOLD),
             progress=None if getattr(args, "quiet", False) else progress,
+            boxes=getattr(args, "boxes", "projected"),
         )
     except (RecordingError, PoseModelError) as exc:
         return fail(str(exc))

@@ -65,7 +65,7 @@ from typing import Any, Final, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sim.annotate import clipped_box
+from sim.annotate import Box, BoxKind, clipped_box
 from workers.detections import (
     CLASS_NAMES,
     CRANE,
@@ -192,10 +192,9 @@ def average_precision(
 
 class TruthObject(AnnotatedObject, Protocol):
     """An object of the twin's 2-D ground truth (``sim.annotate.Annotation``), typed
-    structurally, with the box a labeller draws (``Annotation.labelled_box_px``)."""
+    structurally, with the box a dataset labels it with (``Annotation.labelled_box``)."""
 
-    @property
-    def labelled_box_px(self) -> tuple[float, float, float, float]: ...
+    def labelled_box(self, boxes: BoxKind = "projected") -> Box | None: ...
     @property
     def occluded(self) -> bool: ...
 
@@ -239,8 +238,10 @@ class FrameTruth:
         width_px: int,
         height_px: int,
         keypoint_count: int = KEYPOINT_COUNT,
+        boxes: BoxKind = "projected",
     ) -> FrameTruth:
-        """The frame's ``sim.annotate.Annotation`` values as the model was trained on them.
+        """The frame's ``sim.annotate.Annotation`` values as the model was trained on them,
+        cranes boxed by ``boxes`` (``Annotation.labelled_box``).
 
         As ``sim.datasets.yolo_label_lines`` writes the labels: an object the camera cannot see
         (``Annotation.occluded``) left out, boxes clipped to the frame, an object with nothing
@@ -249,7 +250,7 @@ class FrameTruth:
         frame, one out of the frame (v = 0) unlabelled.
         """
         class_ids: list[int] = []
-        boxes: list[tuple[float, float, float, float]] = []
+        found: list[tuple[float, float, float, float]] = []
         keypoints: list[FloatArray] = []
         for a in annotations:
             if a.kind not in CLASS_NAMES:
@@ -257,7 +258,8 @@ class FrameTruth:
             class_id = CLASS_NAMES.index(a.kind)
             if a.occluded:
                 continue
-            box = clipped_box(a.labelled_box_px, width_px, height_px)
+            labelled = a.labelled_box(boxes)
+            box = clipped_box(labelled, width_px, height_px) if labelled is not None else None
             if box is None:
                 continue
             x0, y0, x1, y1 = box
@@ -273,11 +275,11 @@ class FrameTruth:
                     point.visibility,
                 )
             class_ids.append(class_id)
-            boxes.append((x0, y0, x1, y1))
+            found.append((x0, y0, x1, y1))
             keypoints.append(slots)
         if not class_ids:
             return cls.empty(keypoint_count)
-        return cls(np.array(class_ids), np.array(boxes), np.stack(keypoints))
+        return cls(np.array(class_ids), np.array(found), np.stack(keypoints))
 
     def of_class(self, class_id: int) -> FrameTruth:
         keep = self.class_ids == class_id

@@ -21,6 +21,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from sim.annotate import BoxKind
 from sim.datasets import RunSplit, YoloPoseSummary, export_yolo_pose
 from sim.generate import generate
 from sim.scenario import Realism, Scenario, load_scenario
@@ -64,6 +65,8 @@ class PoseDataRecipe:
     every_nth: int = 3
     """Consecutive frames at 1 FPS are near duplicates; every third keeps the variety."""
     val_fraction: float = 0.2
+    boxes: BoxKind = "projected"
+    """Crane box labels (``sim.annotate.BoxKind``)."""
 
 
 def build_pose_dataset(
@@ -92,6 +95,7 @@ def build_pose_dataset(
         split=RunSplit(val_fraction=recipe.val_fraction),
         every_nth=recipe.every_nth,
         overwrite=True,
+        boxes=recipe.boxes,
     )
     record = {
         "seeds": list(recipe.seeds),
@@ -99,6 +103,7 @@ def build_pose_dataset(
         "duration_s": recipe.duration_s,
         "every_nth": recipe.every_nth,
         "val_fraction": recipe.val_fraction,
+        "boxes": recipe.boxes,
         "summary": summary.to_json(),
     }
     (out / "recipe.json").write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")

@@ -102,6 +102,12 @@ def register_pose_data(commands: Any) -> None:
         help="keep every N-th frame (default 3)",
     )
     parser.add_argument("--workers", type=positive_int, metavar="N", help="render processes")
+    parser.add_argument(
+        "--boxes",
+        choices=("projected", "visible"),
+        help="crane box labels: the whole assembly's projection (default) or the part each "
+        "frame shows",
+    )
     parser.set_defaults(handler=run_pose_data)
 
 
@@ -113,6 +119,7 @@ def run_pose_data(args: argparse.Namespace) -> int:
         "seeds": args.seeds,
         "duration_s": args.duration,
         "every_nth": args.every_nth,
+        "boxes": args.boxes,
     }
     recipe = PoseDataRecipe(**_given(given))
     if EVALUATION_SEED in recipe.seeds:
@@ -212,6 +219,13 @@ def register_pose_eval(commands: Any) -> None:
         default=0.25,
         metavar="C",
         help="detection confidence for precision and recall (default 0.25)",
+    )
+    parser.add_argument(
+        "--boxes",
+        choices=("projected", "visible"),
+        default="projected",
+        help="score crane boxes against the whole assembly's projection (default) or the part "
+        "each frame shows",
     )
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")

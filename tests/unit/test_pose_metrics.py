@@ -13,7 +13,7 @@ import argparse
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -359,11 +359,14 @@ def test_frame_truth_from_annotations_clips_orders_by_name_and_drops_empty_boxes
     )
 
 
-def test_frame_truth_scores_a_crane_by_its_visible_box_where_the_render_measured_it() -> None:
+def test_frame_truth_scores_crane_boxes_by_their_projection_or_when_asked_what_shows() -> None:
     tips = (Keypoint("gripper_centre", 20.0, 30.0, 2),)
     shown = Annotation("crane", "c1", (10.0, 5.0, 30.0, 40.0), tips, (12.0, 20.0, 30.0, 40.0))
-    t = FrameTruth.from_annotations([shown], width_px=64, height_px=48)
-    np.testing.assert_allclose(t.boxes_xyxy, [(12, 20, 30, 40)])
+    unseen = Annotation("crane", "c2", (40.0, 5.0, 50.0, 40.0), tips, None, True)
+    projected = FrameTruth.from_annotations([shown, unseen], width_px=64, height_px=48)
+    np.testing.assert_allclose(projected.boxes_xyxy, [(10, 5, 30, 40), (40, 5, 50, 40)])
+    visible = FrameTruth.from_annotations([shown, unseen], 64, 48, boxes="visible")
+    np.testing.assert_allclose(visible.boxes_xyxy, [(12, 20, 30, 40)])
 
 
 # --- evaluation over a run -----------------------------------------------------------------------
@@ -389,7 +392,7 @@ RUN_DOOR = Annotation(
 STATUSES: tuple[FrameStatus, ...] = ("ok", "dropped", "frozen", "ok")
 
 
-def write_run(run_dir: Path) -> Path:
+def write_run(run_dir: Path, crane: Annotation = RUN_CRANE) -> Path:
     """A four-frame run of one 64 x 48 camera: ok, dropped, frozen, ok; a crane and a door in
     every frame. The frames are pure red (BGR 0, 0, 255, as OpenCV writes them)."""
     video = run_dir / "cameras" / "cam1.mp4"
@@ -402,7 +405,7 @@ def write_run(run_dir: Path) -> Path:
         for index, status in enumerate(STATUSES):
             time = START + timedelta(seconds=index)
             writer.write(red if status != "dropped" else red * 0, time, status)
-            record = frame_record(index, time, status, (0.0, 0.0), [RUN_CRANE, RUN_DOOR])
+            record = frame_record(index, time, status, (0.0, 0.0), [crane, RUN_DOOR])
             lines.append(json.dumps(record) + "\n")
     notes.write_text("".join(lines), encoding="utf-8")
     return run_dir
@@ -465,6 +468,23 @@ def test_table_and_json_name_the_figures_and_the_paper(tmp_path: Path) -> None:
     assert report["classes"]["door"]["precision"] is None
     assert report["paper_map50"] == PAPER_MAP50
     assert report["runs"] == [str(run)]
+
+
+def test_scored_against_visible_boxes_a_whole_assembly_box_misses_a_crane_half_hidden(
+    tmp_path: Path,
+) -> None:
+    half_hidden = replace(RUN_CRANE, visible_box_px=(10.0, 22.0, 30.0, 30.0))
+    run = write_run(tmp_path / "day", crane=half_hidden)
+    projected = evaluate_pose(tmp_path / "m.onnx", [run], estimator=RecordingEstimator([]))
+    visible = evaluate_pose(
+        tmp_path / "m.onnx", [run], estimator=RecordingEstimator([]), boxes="visible"
+    )
+    # the estimator answers with the whole box (10, 10)-(30, 30): IoU 0.4 with the visible part
+    assert projected.of_class("crane").box_ap50 == 1.0
+    assert visible.of_class("crane").box_ap50 == 0.0
+    assert (projected.to_json()["boxes"], visible.to_json()["boxes"]) == ("projected", "visible")
+    assert parse(["--boxes", "visible", str(run)]).boxes == "visible"
+    assert parse([str(run)]).boxes == "projected"
 
 
 def parse(argv: list[str]) -> argparse.Namespace:

@@ -18,7 +18,7 @@ import pytest
 import yaml
 
 from backend.domain.timestamps import parse_time
-from sim.annotate import Annotation, Keypoint
+from sim.annotate import Annotation, BoxKind, Keypoint
 from sim.datasets import (
     FLIP_IDX,
     KPT_SHAPE,
@@ -117,15 +117,14 @@ def test_every_label_line_is_a_class_a_normalised_box_and_three_keypoints(
     assert all(line[5:8] == [0, 0, 0] for line in doors), "door slot 0 is padding"
 
 
-def test_a_box_contains_its_visible_keypoints(pose: tuple[Path, YoloPoseSummary]) -> None:
-    # a hidden keypoint (v = 1) may lie beyond the part a crane's box shows
+def test_a_box_contains_its_labelled_keypoints(pose: tuple[Path, YoloPoseSummary]) -> None:
     out, _ = pose
     tolerance = 1.0 / 480  # one pixel
     for rows in labels(out).values():
         for line in rows:
             cx, cy, w, h = line[1:5]
             for x, y, v in zip(line[5::3], line[6::3], line[7::3], strict=True):
-                if v == 2:
+                if v > 0:
                     assert cx - w / 2 - tolerance <= x <= cx + w / 2 + tolerance
                     assert cy - h / 2 - tolerance <= y <= cy + h / 2 + tolerance
 
@@ -215,7 +214,7 @@ def test_a_label_drawn_back_lands_on_its_crane(
                     (cx + w / 2) * 640,
                     (cy + h / 2) * 480,
                 ]
-                assert box == pytest.approx(annotation.labelled_box_px, abs=0.01)
+                assert box == pytest.approx(annotation.box_px, abs=0.01)
                 snapshot = simulation.snapshots[index]
                 alone = tuple(c for c in snapshot.cranes if c.crane_id != annotation.object_id)
                 with_crane, _ = view.draw(snapshot)
@@ -257,17 +256,23 @@ def test_yolo_lines_pad_doors_clip_boxes_and_drop_objects_outside() -> None:
     )
 
 
-def test_yolo_lines_box_a_crane_by_what_the_image_shows_of_it() -> None:
+def test_yolo_lines_box_a_crane_by_what_the_image_shows_of_it_when_asked() -> None:
     tips = (Keypoint("gripper_centre", 320.0, 150.0, 2),)
     hidden_top = Annotation("crane", "crane-1", (310.0, 100.0, 330.0, 160.0), tips,
                             visible_box_px=(311.0, 130.0, 330.0, 160.0))  # fmt: skip
     unmeasured = Annotation("crane", "crane-2", (310.0, 100.0, 330.0, 160.0), tips)
-    shown, projected = (
-        [float(v) for v in yolo_label_lines([a], 640, 480)[0].split()[1:5]]
-        for a in (hidden_top, unmeasured)
-    )
-    assert shown == pytest.approx([320.5 / 640, 145 / 480, 19 / 640, 30 / 480], abs=1e-6)
-    assert projected == pytest.approx([320 / 640, 130 / 480, 20 / 640, 60 / 480], abs=1e-6)
+    unseen = Annotation("crane", "crane-3", (310.0, 100.0, 330.0, 160.0), tips, None, True)
+
+    def box(a: Annotation, boxes: BoxKind) -> list[float]:
+        return [float(v) for v in yolo_label_lines([a], 640, 480, boxes)[0].split()[1:5]]
+
+    whole = [320 / 640, 130 / 480, 20 / 640, 60 / 480]
+    shown = [320.5 / 640, 145 / 480, 19 / 640, 30 / 480]
+    assert box(hidden_top, "visible") == pytest.approx(shown, abs=1e-6)
+    assert box(unmeasured, "visible") == pytest.approx(whole, abs=1e-6)
+    assert yolo_label_lines([unseen], 640, 480, "visible") == []
+    for a in (hidden_top, unmeasured, unseen):
+        assert box(a, "projected") == pytest.approx(whole, abs=1e-6)
 
 
 @pytest.mark.parametrize(

@@ -192,7 +192,7 @@ def test_an_annotation_written_before_visible_boxes_reads_without_one() -> None:
     annotation = Annotation.from_json(old)
     assert annotation.visible_box_px is None
     assert not annotation.nothing_shown
-    assert annotation.labelled_box_px == (1.0, 2.0, 30.0, 40.0)
+    assert annotation.labelled_box("visible") == (1.0, 2.0, 30.0, 40.0)
 
 
 @pytest.mark.parametrize(
@@ -206,7 +206,8 @@ def test_a_crane_in_plain_view_has_a_visible_box_within_a_pixel_of_its_projected
     crane = by_id(frame.annotations)["crane-1"]
     assert crane.visible_box_px is not None
     assert crane.visible_box_px == pytest.approx(crane.box_px, abs=1.0)
-    assert crane.labelled_box_px == crane.visible_box_px
+    assert crane.labelled_box("visible") == crane.visible_box_px
+    assert crane.labelled_box() == crane.box_px
 
 
 def test_the_visible_box_leaves_out_what_an_occluder_hides(site: Site) -> None:
@@ -229,7 +230,7 @@ def test_the_visible_box_leaves_out_what_an_occluder_hides(site: Site) -> None:
     assert (v0, v1, w1) == pytest.approx((x0, x1, y1), abs=1.0)  # the rest is not
 
 
-def test_a_crane_no_pixel_shows_is_occluded_with_no_visible_box(site: Site) -> None:
+def test_a_crane_no_pixel_shows_has_no_visible_box(site: Site) -> None:
     camera = default_cameras()[0]
     snapshot = one_crane(20000, 11400)
     hinge = np.array(snapshot.cranes[0].gripper_centre)
@@ -239,8 +240,9 @@ def test_a_crane_no_pixel_shows_is_occluded_with_no_visible_box(site: Site) -> N
     frame = Renderer(site, [camera], realism).render(snapshot)["c1"]
     crane = by_id(frame.annotations)["crane-1"]
     assert crane.nothing_shown
-    assert crane.occluded
     assert crane.visible_box_px is None
+    assert crane.labelled_box("visible") is None
+    assert crane.labelled_box() == crane.box_px
     restored = Annotation.from_json(crane.to_json())
     assert (restored.nothing_shown, restored.visible_box_px) == (True, None)
     assert not by_id(annotate(site, snapshot, camera, None))["crane-1"].nothing_shown
