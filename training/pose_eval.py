@@ -1,6 +1,7 @@
 """``forgetrace train pose-eval``: the pose model's Table 3 on twin runs it never saw.
 
-    forgetrace train pose-eval --model M.onnx RUN... [--every-nth N] [--conf C] [--json]
+    forgetrace train pose-eval --model M.onnx RUN... [--every-nth N] [--conf C]
+        [--boxes projected|visible] [--json]
 
 ``evaluate_pose`` runs the real inference (``workers.pose.OnnxPoseEstimator``) over every ``ok``
 frame of every camera of each run (a ``dropped`` frame is black and a ``frozen`` one repeats an
@@ -11,7 +12,9 @@ older image under a newer frame's ground truth, so neither measures the model), 
 which objects hold it down). The estimator runs at ``detection_threshold`` (0.001, as Ultralytics'
 ``val``): AP ranks every detection, and a higher threshold would cut the precision-recall curve
 short. The runs must come from seeds outside the training set (``training.pose_runs``:
-``EVALUATION_SEED``); nothing here can check that, so the report names the runs.
+``EVALUATION_SEED``); nothing here can check that, so the report names the runs. Crane boxes
+are scored against the projection of the whole gripper assembly, or with ``boxes="visible"``
+against the part each frame shows (``sim.annotate.Annotation.labelled_box``).
 
 The table prints the paper's per-class mAP@0.5 beside ours (``PAPER_MAP50``). Exit codes: 0 on
 success, 2 for a run or model that cannot be read (the message on stderr names the file), 1 when

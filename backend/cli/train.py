@@ -1,8 +1,10 @@
 """``forgetrace train``: the project's models, trained here from the twin (DESIGN.md).
 
     forgetrace train pose-data --out DIR [--seeds A-B] [--duration D] [--every-nth N]
+        [--boxes projected|visible]
     forgetrace train pose --data DIR [--out models/pose.onnx] [--work DIR] [--steps N] ...
-    forgetrace train pose-eval --model FILE RUN... [--every-nth N] [--json]
+    forgetrace train pose-eval --model FILE RUN... [--every-nth N] [--boxes projected|visible]
+        [--json]
     forgetrace train activity-data | activity | activity-eval | activity-ablation
       (backend.cli.train_activity)
 
