@@ -1,9 +1,10 @@
 """The part of an object a camera actually shows: its visible (modal) box.
 
 ``sim.annotate`` boxes a crane by projecting its whole gripper assembly, hidden parts included.
-A person labelling video can only draw around what the image shows, and so can a detector
-learn only that: where the hoist block is behind the bridge or an arm behind the workpiece, the
-projected box reaches over parts no pixel shows. ``VisibilityProbe`` renders one object alone
+A person labelling video can only draw around what the image shows: where the hoist block is
+behind the bridge or an arm behind the workpiece, the projected box reaches over parts no pixel
+shows. (Trained and scored on such boxes, the pose model did no better, ``models/pose.md``;
+datasets use them only when asked.) ``VisibilityProbe`` renders one object alone
 into a scratch depth buffer of the same undistorted canvas the frame was drawn in, keeps the
 pixels where that object is the frontmost surface of the frame's own depth buffer, and boxes
 them in the true (distorted) image.
