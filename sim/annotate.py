@@ -46,7 +46,6 @@ from sim.state import ShopSnapshot
 Box = tuple[float, float, float, float]
 BoxKind = Literal["projected", "visible"]
 """Which box labels a crane: the projection of the whole assembly, or the part the image shows."""
-BOX_KINDS: tuple[BoxKind, ...] = ("projected", "visible")
 
 OCCLUSION_TOLERANCE_MM = 300.0
 CRANE_KEYPOINTS = ("gripper_centre", "left_arm_tip", "right_arm_tip")

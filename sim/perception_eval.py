@@ -165,8 +165,7 @@ def _truth_of_tracks(tracks: Sequence[Track], annotations: Sequence[Annotation])
     if not cranes or not live:
         return {}
     iou = iou_matrix(
-        np.array([t.box_xyxy for t in live]),
-        np.array([a.box_px for a in cranes], dtype=float),
+        np.array([t.box_xyxy for t in live]), np.array([a.box_px for a in cranes], dtype=float)
     )
     found = {}
     for i, track in enumerate(live):

@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from sim.annotate import Box
 from sim.mesh import Mesh
 from sim.raster import Canvas, DistortionMap
 
@@ -22,8 +23,6 @@ SAME_SURFACE = 1e-5
 """Relative inverse-depth slack for "the object itself is frontmost here". Object and frame are
 rasterized from the same faces, so at a shown pixel the two values agree to float32 rounding
 (about 1e-7); 1e-5 is 0.6 mm at 60 m, far below any real occluder's distance."""
-
-Box = tuple[float, float, float, float]
 
 
 class VisibilityProbe:

@@ -47,6 +47,16 @@ def one_crane(x: float, y: float, tip_z: float = 3000.0) -> ShopSnapshot:
     return ShopSnapshot(START, (crane,), (), doors)
 
 
+def box_on_the_line_of_sight(
+    camera: PinholeCamera, point: np.ndarray, fraction: float, half_mm: np.ndarray | float
+) -> Realism:
+    """Clean realism with one occluder box centred ``fraction`` of the way from the camera to
+    ``point``, ``half_mm`` its half size."""
+    centre = camera.centre_mm + (point - camera.centre_mm) * fraction
+    box = (tuple(centre - half_mm), tuple(centre + half_mm))
+    return replace(Realism.clean(), occluders=(box,))
+
+
 def test_keypoints_are_the_projections_of_the_3d_keypoints(site: Site) -> None:
     snapshot = typical_snapshot()
     frames = Renderer(site, default_cameras(), Realism.clean(), seed=1).render(snapshot)
@@ -90,10 +100,8 @@ def test_a_keypoint_behind_an_occluder_is_marked_hidden(site: Site) -> None:
     camera = default_cameras()[0]
     snapshot = one_crane(20000, 11400)
     hinge = np.array(snapshot.cranes[0].gripper_centre)
-    on_the_way = camera.centre_mm + (hinge - camera.centre_mm) * 0.5
-    blocker = (tuple(on_the_way - 400.0), tuple(on_the_way + 400.0))
     open_view = Renderer(site, [camera], Realism.clean()).render(snapshot)["c1"]
-    blocked_realism = replace(Realism.clean(), occluders=(blocker,))
+    blocked_realism = box_on_the_line_of_sight(camera, hinge, 0.5, 400.0)
     blocked_view = Renderer(site, [camera], blocked_realism).render(snapshot)["c1"]
     visible = by_id(open_view.annotations)["crane-1"].keypoints
     hidden = by_id(blocked_view.annotations)["crane-1"].keypoints
@@ -217,10 +225,7 @@ def test_the_visible_box_leaves_out_what_an_occluder_hides(site: Site) -> None:
     # a box hiding the hoist block and the top of the shaft, not the hinge or the arms
     hinge = np.array(crane.gripper_centre)
     block = hinge + np.array([0.0, 0.0, 1500.0])
-    on_the_way = camera.centre_mm + (block - camera.centre_mm) * 0.5
-    half = np.array([300.0, 300.0, 250.0])
-    blocker = (tuple(on_the_way - half), tuple(on_the_way + half))
-    realism = replace(Realism.clean(), occluders=(blocker,))
+    realism = box_on_the_line_of_sight(camera, block, 0.5, np.array([300.0, 300.0, 250.0]))
     shown = by_id(Renderer(site, [camera], realism).render(snapshot)["c1"].annotations)["crane-1"]
     assert [k.visibility for k in shown.keypoints] == [2, 2, 2]
     assert shown.visible_box_px is not None
@@ -234,9 +239,7 @@ def test_a_crane_no_pixel_shows_has_no_visible_box(site: Site) -> None:
     camera = default_cameras()[0]
     snapshot = one_crane(20000, 11400)
     hinge = np.array(snapshot.cranes[0].gripper_centre)
-    on_the_way = camera.centre_mm + (hinge - camera.centre_mm) * 0.3
-    wall = (tuple(on_the_way - 3000.0), tuple(on_the_way + 3000.0))
-    realism = replace(Realism.clean(), occluders=(wall,))
+    realism = box_on_the_line_of_sight(camera, hinge, 0.3, 3000.0)
     frame = Renderer(site, [camera], realism).render(snapshot)["c1"]
     crane = by_id(frame.annotations)["crane-1"]
     assert crane.nothing_shown
