@@ -17,13 +17,13 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 WORKDIR /app
-COPY pyproject.toml README.md ./
+COPY pyproject.toml requirements.lock README.md ./
 COPY backend/ backend/
 COPY workers/ workers/
 COPY sim/ sim/
 COPY training/ training/
 COPY migrations/ migrations/
-RUN pip install . && rm -rf build
+RUN pip install -c requirements.lock . && rm -rf build
 # The shipped models are found relative to the working directory (FORGETRACE_POSE_MODEL and
 # FORGETRACE_ACTIVITY_MODEL default to models/...), and the installed package has no web app
 # beside it: FORGETRACE_WEB_APP names the copy built above.

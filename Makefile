@@ -6,18 +6,31 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test check lint typecheck unit bench system-packages clean
+.PHONY: demo test check lint typecheck unit bench system-packages clean lock
 
 # The web app (frontend/, issue 7): installed from the lock file, built into frontend/dist,
 # which the backend serves at /. Rebuilt when a source or the lock file changes.
 FRONTEND_SOURCES := $(shell find frontend/src frontend/public -type f 2>/dev/null) \
 	frontend/index.html frontend/package.json frontend/tsconfig.json frontend/vite.config.ts
 
-$(STAMP): pyproject.toml
+# The Python packages at the exact versions of requirements.lock: pyproject.toml says what the
+# project needs, the lock which release of each, so that every machine decodes the twin's videos
+# and runs the models with the same code and a measured figure reproduces.
+$(STAMP): pyproject.toml requirements.lock
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[dev,training]'
+	$(BIN)/pip install -q -c requirements.lock -e '.[dev,training]'
 	@touch $(STAMP)
+
+# Resolve pyproject.toml's dependencies afresh in a scratch environment and write the versions
+# it got to requirements.lock (after changing a dependency, or to move to newer releases).
+lock:
+	rm -rf .venv-lock && $(PYTHON) -m venv .venv-lock
+	.venv-lock/bin/pip install -q --upgrade pip
+	.venv-lock/bin/pip install -q -e '.[dev,training]'
+	{ sed -n '/^#/p' requirements.lock; .venv-lock/bin/pip freeze --exclude-editable | grep -v '^#'; } > requirements.lock.new
+	mv requirements.lock.new requirements.lock
+	rm -rf .venv-lock
 
 system-packages:
 	@scripts/ensure-system-packages.sh
