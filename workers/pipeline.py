@@ -40,6 +40,26 @@ the crane at the scale it was trained on. The box is the detection the track mat
 (what the detector saw, as the truth box is what a perfect detector sees), not the Kalman
 filter's smoothed box, which lags a moving crane; the filter's box is the fallback.
 
+The reach-in rule: a crane whose trolley drives into a furnace, the forging station or the exit
+vanishes from every camera and comes back out where it went in, and that is a handling: no crane
+reaches in for nothing. The press and the far furnaces are seen by one far camera only, where a
+crane is a few pixels wide, so its clips there often say ``none`` or the wrong direction, or
+there are too few to classify at all. When the site sets ``thresholds.reach_in_min_s``, a closed
+stand whose crane was hidden at least that long, and no longer than ``reach_in_max_s``
+(``Proposal.longest_hidden``), before a region it can reach into (``Site.reached_into``) becomes
+a primitive whatever its clips show. A clip sure of a grasp or a release (``SURE_HANDLING``)
+decides; otherwise the crane's load does: a release if its own latest emitted primitive was a
+grasp, a grasp if it was a release; before the crane's first primitive, the likelier of the
+two by the classifier (no fact if there is no clip either). The load's fact has the
+classifier's probability of a handling (grasp plus release) as confidence, and none when no
+clip was classified (``reach_in_decision``). On the twin's validation days (paper, seeds 1001
+and 1003) true handlings kept a crane hidden 20-62 s before a furnace or the press. Other
+stands there were hidden at most 16 s, but for a crane parked at the press out of the far
+camera's sight for 94 s, and one whose stand took another crane's sightings for 48 s (the
+classifier called that one a release, too). The crane's load is the pipeline's own latest
+primitive: a wrong one makes the next reach-in wrong too, until a sure clip decides otherwise;
+an operator's correction in the store does not reach it.
+
 Streaming recognition (issue 5 item 1; off unless ``StreamingSettings`` are given): while a
 crane's proposal is open and has at least ``min_fixes`` fixes, its interval so far is classified
 every ``every_fixes`` fixes; the fact is emitted as soon as the decision is a grasp or a release
@@ -99,6 +119,11 @@ RECENT_FACTS = 32
 """Per crane, how many of its latest fact ids are remembered to refuse a repeat."""
 EMITTED = frozenset({"grasp", "release"})
 """The primitives that become facts; ``none`` changes no state (Table 1) and is not logged."""
+SURE_HANDLING = 0.9
+"""At a reach-in, a clip this sure of a grasp or a release decides over the crane's load: the
+load is only the pipeline's own latest primitive, and one false grasp in the yard would turn
+every reach-in after it the wrong way round. On the twin's validation days no reach-in clip
+this sure named the wrong one of the two."""
 
 
 class ActivityClassifier(Protocol):
@@ -214,11 +239,14 @@ class PipelineCounts:
     classified: int = 0
     """Proposals (or open intervals, streaming) given to the classifier."""
     unseen: int = 0
-    """Closed proposals no camera saw in ``MIN_VIEW_FRAMES`` frames: not classified."""
+    """Closed proposals no camera saw in ``MIN_VIEW_FRAMES`` frames: not classified (a reach-in
+    stand its crane's load decides is not counted here but in ``reached_in``)."""
     raised: int = 0
     """Closed proposals whose gripper stayed above the site's handling height: not classified."""
     brief: int = 0
     """Closed proposals shorter than the site's ``min_handling_s``: not classified."""
+    reached_in: int = 0
+    """Facts the reach-in rule decided (``thresholds.reach_in_min_s``), clip or none."""
     facts: int = 0
     streaming_checks: int = 0
     streamed: int = 0
@@ -355,18 +383,20 @@ def observed_fact(
     furnace, the forging station or the exit of the site (``Site.reached_into``), the crane
     reached into it with its trolley: the primitive is placed inside, at
     ``Region.reach_point`` (no camera sees where; a piece released at the door would lie in
-    the yard, and nothing is set down in front of a furnace's door)."""
+    the yard, and nothing is set down in front of a furnace's door).
+
+    Its confidence is the decision's, clamped to [0, 1]; none for a decision no view clip was
+    classified for (``reach_in_decision`` without a clip)."""
     if hidden is None:
         t_act = representative_time(fixes)
         fix = min(fixes, key=lambda f: abs((f.time - t_act).total_seconds()))
-        x, y = statistics.median(f.x for f in fixes), statistics.median(f.y for f in fixes)
     else:
         vanished, reappeared = hidden
         t_act = vanished + (reappeared - vanished) / 2
         # the log keeps times to the millisecond: the id must be the one the stored time gives
         t_act = t_act.replace(microsecond=t_act.microsecond // 1000 * 1000)
         fix = max((f for f in fixes if f.time <= vanished), key=lambda f: f.time)
-        x, y = fix.x, fix.y
+    x, y = stand_point(fixes, hidden)
     region = site.reached_into(x, y)
     if region is not None:
         x, y = region.reach_point(x)
@@ -378,8 +408,46 @@ def observed_fact(
         x=x,
         y=y,
         z=fix.z,
-        confidence=min(1.0, max(0.0, decision.confidence)),
+        confidence=min(1.0, max(0.0, decision.confidence)) if decision.views else None,
     )
+
+
+def stand_point(
+    fixes: Sequence[CranePosition], hidden: tuple[datetime, datetime] | None = None
+) -> tuple[float, float]:
+    """Where a crane stood (``observed_fact``): the median (x, y) of its fixes, or, hidden for
+    a stretch, where it was last seen going in."""
+    if hidden is None:
+        return statistics.median(f.x for f in fixes), statistics.median(f.y for f in fixes)
+    fix = max((f for f in fixes if f.time <= hidden[0]), key=lambda f: f.time)
+    return fix.x, fix.y
+
+
+def reach_in_decision(
+    holding: bool | None, classified: ActivityDecision | None
+) -> ActivityDecision | None:
+    """The primitive of a stand the crane reached in at (module docstring, the reach-in rule):
+    the classifier's when it is at least ``SURE_HANDLING`` sure of a grasp or a release; else
+    from the crane's load when it is known, else the likelier handling by the classifier, with
+    the classifier's probability of a handling as confidence. ``None``: nothing tells."""
+    if (
+        classified is not None
+        and classified.activity in EMITTED
+        and classified.confidence >= SURE_HANDLING
+    ):
+        return classified
+    if holding is None and classified is None:
+        return None
+    if holding is None:
+        assert classified is not None
+        p = classified.probabilities
+        activity = "grasp" if p["grasp"] >= p["release"] else "release"
+    else:
+        activity = "release" if holding else "grasp"
+    if classified is None:
+        return ActivityDecision(activity, 0.0, {}, ())
+    handling = classified.probabilities["grasp"] + classified.probabilities["release"]
+    return ActivityDecision(activity, handling, classified.probabilities, classified.views)
 
 
 @dataclass
@@ -434,6 +502,8 @@ class SitePipeline:
         self._streamed: dict[str, _Streamed] = {}
         self._emitted: dict[str, deque[str]] = {}
         """Per crane, the ids of its latest facts: a fact is never emitted twice."""
+        self._holding: dict[str, bool] = {}
+        """Per crane, whether its latest emitted primitive was a grasp (the reach-in rule)."""
         self._last_time: datetime | None = None
         self._frames: Mapping[str, NDArray[np.uint8]] = {}
         """The latest step's frames: a fact's keyframes show its camera's frame as decided."""
@@ -517,13 +587,28 @@ class SitePipeline:
             self.counts.brief += 1
             return None
         outcome = self._classify(proposal)
-        if outcome is None:
+        reached_in = self._reached_in(proposal)
+        if outcome is None and not reached_in:
             self.counts.unseen += 1
             return None
-        decision, cameras, clip_s, classification_s = outcome
-        self._notify(proposal, decision, cameras)
+        classified: ActivityDecision | None = None
+        cameras: tuple[str, ...] = ()
+        clip_s = classification_s = 0.0
+        if outcome is not None:
+            classified, cameras, clip_s, classification_s = outcome
+            self._notify(proposal, classified, cameras)
+        decision = (
+            reach_in_decision(self._holding.get(proposal.crane), classified)
+            if reached_in
+            else classified
+        )
+        if decision is None:
+            self.counts.unseen += 1  # reached in, but neither its load nor a clip says how
+            return None
         if decision.activity not in EMITTED:
             return None
+        if reached_in:
+            self.counts.reached_in += 1
         return self._emit(proposal, decision, cameras, now, began, clip_s, classification_s, False)
 
     def _stream(self, crane: str, now: datetime, began: float) -> Decision | None:
@@ -588,6 +673,19 @@ class SitePipeline:
         """Whether the stand is too short to hold a handling (module docstring, the gates)."""
         return proposal.duration_s < self.site.thresholds.min_handling_s
 
+    def _reached_in(self, proposal: Proposal) -> bool:
+        """Whether the crane reached into a furnace, the press or the exit at this stand
+        (module docstring, the reach-in rule)."""
+        thresholds = self.site.thresholds
+        low, high = thresholds.reach_in_min_s, thresholds.reach_in_max_s
+        hidden = proposal.longest_hidden
+        if low is None or hidden is None:
+            return False
+        seconds = (hidden[1] - hidden[0]).total_seconds()
+        if seconds < low or (high is not None and seconds > high):
+            return False
+        return self.site.reached_into(*stand_point(proposal.fixes, hidden)) is not None
+
     def _classify(
         self, proposal: Proposal
     ) -> tuple[ActivityDecision, tuple[str, ...], float, float] | None:
@@ -631,9 +729,11 @@ class SitePipeline:
         evidence: tuple[EvidenceImage, ...] = ()
         if self.keep_evidence:
             crops = self.crops.between(proposal.crane, proposal.start, proposal.end)
+            # a reach-in fact without a clip still shows the few crops its stand has
+            shown = cameras or tuple(crops)
             evidence = keyframes(
-                {camera: [(c.time, c.image) for c in crops.get(camera, [])] for camera in cameras},
-                {camera: self._frames[camera] for camera in cameras if camera in self._frames},
+                {camera: [(c.time, c.image) for c in crops.get(camera, [])] for camera in shown},
+                {camera: self._frames[camera] for camera in shown if camera in self._frames},
                 self._last_time or now,
                 fact.time,
             )
@@ -655,6 +755,7 @@ class SitePipeline:
         self.sink.fact(fact, record)
         self.seconds.sink += time.perf_counter() - mark
         self.counts.facts += 1
+        self._holding[proposal.crane] = decision.activity == "grasp"
         return record
 
 

@@ -236,6 +236,38 @@ class Thresholds(_SiteModel):
             "(workers/pipeline.py). 0: every one is."
         ),
     )
+    reach_in_min_s: float | None = Field(
+        default=None,
+        gt=0,
+        le=600,
+        description=(
+            "How long a crane must vanish at a stand before a furnace, the forging station or "
+            "the exit (its trolley driving in, out of every camera's sight) for the stand to "
+            "count as a handling there whatever its clips show: a release if the crane holds a "
+            "piece by its own latest primitive, a grasp if not (workers/pipeline.py). Unset: "
+            "the classifier alone decides."
+        ),
+    )
+    reach_in_max_s: float | None = Field(
+        default=None,
+        gt=0,
+        le=600,
+        description=(
+            "The longest such a stretch may last and still count: a crane hidden longer is "
+            "parked out of sight rather than reaching in. Unset: no limit."
+        ),
+    )
+
+    @model_validator(mode="after")
+    def _reach_in_window(self) -> Thresholds:
+        low, high = self.reach_in_min_s, self.reach_in_max_s
+        if high is not None and low is None:
+            raise ValueError("thresholds.reach_in_max_s needs reach_in_min_s")
+        if low is not None and high is not None and high < low:
+            raise ValueError(
+                f"thresholds.reach_in_max_s ({high:g} s) is shorter than reach_in_min_s ({low:g} s)"
+            )
+        return self
 
 
 class Site(_SiteModel):

@@ -133,6 +133,11 @@ thresholds:
   # Eq. 4 is tested on the median of each crane's last 5 fixes (1: the raw fixes, as the
   # paper): one far camera alone places a crane with metres of jitter.
   stillness_median_fixes: 5
+  # A crane hidden 18-80 s before a furnace, the press or the exit reached in with its trolley
+  # and handled there (grasp if empty, release if loaded): the far camera that alone sees the
+  # press and the far furnaces shows the crane too small for its clips to tell.
+  reach_in_min_s: 18
+  reach_in_max_s: 80
   # A grasp or a release takes the tongs down and up again: among the pipeline stands of the
   # activity dataset's training days (DATA/pipeline-*.jsonl: start, end, label; models/activity.md)
   # 1 of 226 with a handling was shorter than 8 s, and 203 of 671 without one.

@@ -20,7 +20,7 @@ import pytest
 from numpy.typing import NDArray
 
 from backend.domain.events import ActivityObserved, CranePosition, Fact, keyed_event_id
-from backend.domain.site import Site
+from backend.domain.site import Site, Thresholds
 from backend.sites import default_site
 from sim.examples import START
 from workers.activity import LABELS, ActivityDecision, representative_time
@@ -37,6 +37,7 @@ from workers.pipeline import (
     crane_crops,
     matched_box,
     observed_fact,
+    reach_in_decision,
     view_clips,
 )
 from workers.proposal import Proposal
@@ -47,11 +48,18 @@ _PAPER_SHOP = default_site()
 SITE = _PAPER_SHOP.model_copy(
     update={
         "thresholds": _PAPER_SHOP.thresholds.model_copy(
-            update={"handling_height_mm": None, "stillness_median_fixes": 1, "min_handling_s": 0}
+            update={
+                "handling_height_mm": None,
+                "stillness_median_fixes": 1,
+                "min_handling_s": 0,
+                "reach_in_min_s": None,
+                "reach_in_max_s": None,
+            }
         )
     }
 )
-"""The paper's shop without the handling and duration gates, and with eq. 4 on the raw fixes
+"""The paper's shop without the handling and duration gates and the reach-in rule, and with eq. 4
+on the raw fixes
 (the scripts' stops start and end at the fix they say): most tests here are about everything
 else."""
 CRANE_ID = "crane-1"
@@ -421,6 +429,210 @@ def test_streaming_waits_until_the_stop_has_lasted_the_shortest_handling() -> No
     assert pipeline.counts.streaming_checks > 0
     assert [d.closed_at for d in decided] == [at(18)]
     assert [d.streaming for d in decided] == [True]
+
+
+# --- the reach-in rule: a crane hidden a while before a furnace handled inside it --------------
+
+REACH_IN = SITE.model_copy(
+    update={
+        "thresholds": SITE.thresholds.model_copy(
+            update={"reach_in_min_s": 18.0, "reach_in_max_s": 80.0}
+        )
+    }
+)
+YARD = (14_000.0, 8_000.0)
+BEFORE_FURNACE_3 = (26_000.0, 15_800.0)
+"""1.2 m before furnace-3's door (x 23.3-34.4 m, y from 17 m), where a crane reaches in."""
+
+
+def route(
+    stops: Sequence[tuple[range, tuple[float, float]]], end: int, hidden: range = range(0)
+) -> list[Instant]:
+    """crane-1, seen by c1 and c3 but over ``hidden``: standing at each stop's (x, y) over its
+    range (10 mm of jitter, the hoist down for the middle two steps), and between stops driving
+    on along x 2 m a step from where it stood."""
+    instants = []
+    x, y = 0.0, 8_000.0
+    last = -1
+    for k in range(end):
+        stop = next((s for s in stops if k in s[0]), None)
+        if stop is not None:
+            (steps, (x, y)), last = stop, k
+            middle = steps.start + len(steps) // 2
+            point = (x + 10 * (k % 2), y, 0.0 if k in (middle - 1, middle) else 3_000.0)
+        else:
+            point = (x + 2_000 * (k - last), y, 3_000.0)
+        if k in hidden:
+            instants.append(Instant(None, ()))
+            continue
+        position = CranePosition(
+            time=at(k),
+            crane=CRANE_ID,
+            x=point[0],
+            y=point[1],
+            z=point[2],
+            cameras=("c1", "c3"),
+            quality="multi_view",
+        )
+        instants.append(Instant(position, ("c1", "c3")))
+    return instants
+
+
+@dataclass
+class ScriptedClassifier(FakeClassifier):
+    """Each call's fused probabilities (grasp, release, none) in turn; the likeliest wins."""
+
+    script: list[tuple[float, float, float]] = field(default_factory=list)
+
+    def classify(self, views: Sequence[NDArray[np.uint8]]) -> ActivityDecision:
+        self.calls.append(list(views))
+        fused = dict(zip(LABELS, self.script[len(self.calls) - 1], strict=True))
+        best = max(fused, key=lambda label: fused[label])
+        return ActivityDecision(best, fused[best], fused, tuple(fused for _ in views))
+
+
+GRASPED = (0.9, 0.05, 0.05)
+NOTHING = (0.04, 0.06, 0.9)
+
+
+def grasp_then_reach_in(hidden: range, stand: range = range(18, 58)) -> list[Instant]:
+    """A grasp in the yard (2-11 s), then a stand before furnace-3, hidden over ``hidden``."""
+    return route([(range(2, 12), YARD), (stand, BEFORE_FURNACE_3)], stand.stop + 4, hidden)
+
+
+def test_a_loaded_crane_hidden_before_a_furnace_released_there_though_its_clips_say_none() -> None:
+    # hidden from 25 s to 49 s: the stretch runs from its last fix, 24 s, to its next, 50 s
+    classifier = ScriptedClassifier(script=[GRASPED, NOTHING])
+    pipeline, sink, _, _ = run(grasp_then_reach_in(range(25, 50)), classifier, site=REACH_IN)
+    grasp, release = (fact for fact, _ in sink.facts)
+    assert isinstance(grasp, ActivityObserved)
+    assert isinstance(release, ActivityObserved)
+    assert (grasp.activity, release.activity) == ("grasp", "release")
+    assert release.time == at(37)  # the middle of the hidden stretch
+    region = REACH_IN.region_at(release.x, release.y)
+    assert region is not None
+    assert region.name == "furnace-3"
+    # the clips' probability of a handling, grasp or release: the rule, not they, decided
+    assert release.confidence == pytest.approx(0.04 + 0.06)
+    assert pipeline.counts.reached_in == 1
+    # without the rule the clips decide: no release
+    _, plain, _, _ = run(
+        grasp_then_reach_in(range(25, 50)),
+        ScriptedClassifier(script=[GRASPED, NOTHING]),
+        site=SITE,
+    )
+    assert [f.activity for f, _ in plain.facts if isinstance(f, ActivityObserved)] == ["grasp"]
+
+
+def test_an_empty_crane_hidden_before_a_furnace_grasps_there_though_its_clips_say_release() -> None:
+    released = (0.05, 0.9, 0.05)
+    script = route(
+        [(range(2, 12), YARD), (range(18, 58), BEFORE_FURNACE_3), (range(64, 104), YARD)],
+        108,
+        range(25, 50),
+    )
+    unsure = (0.3, 0.6, 0.1)
+    classifier = ScriptedClassifier(script=[released, unsure, released])
+    _, sink, _, _ = run(script, classifier, site=REACH_IN)
+    # released in the yard, so empty at the furnace: a grasp; then loaded, so the yard's clips
+    # saying release are right
+    assert [f.activity for f, _ in sink.facts if isinstance(f, ActivityObserved)] == [
+        "release",
+        "grasp",
+        "release",
+    ]
+
+
+def test_a_reach_in_too_few_frames_showed_to_classify_is_a_handling_without_a_confidence() -> None:
+    # seen at 18 s, then hidden until 55 s: three frames of the stand, too few for a clip
+    classifier = ScriptedClassifier(script=[GRASPED])
+    pipeline, sink, _, decided = run(grasp_then_reach_in(range(19, 56)), classifier, site=REACH_IN)
+    assert len(classifier.calls) == 1  # the yard's stand only
+    _, release = (fact for fact, _ in sink.facts)
+    assert isinstance(release, ActivityObserved)
+    assert release.activity == "release"
+    assert release.confidence is None
+    assert decided[-1].cameras == ()
+    assert pipeline.counts.unseen == 0
+    assert pipeline.counts.reached_in == 1
+    # the few crops it has are still the operator's evidence
+    assert {image.camera for image in decided[-1].evidence} == {"c1", "c3"}
+
+
+def test_before_its_first_primitive_a_crane_reaching_in_does_what_its_clips_make_likelier() -> None:
+    script = route([(range(18, 58), BEFORE_FURNACE_3)], 62, range(25, 50))
+    _, sink, _, _ = run(script, ScriptedClassifier(script=[NOTHING]), site=REACH_IN)
+    assert [f.activity for f, _ in sink.facts] == ["release"]  # 0.06 against 0.04
+    # and with no clip either, nothing says which: no fact
+    script = route([(range(18, 58), BEFORE_FURNACE_3)], 62, range(19, 56))
+    pipeline, sink, classifier, _ = run(script, ScriptedClassifier(), site=REACH_IN)
+    assert classifier.calls == []
+    assert sink.facts == []
+    assert pipeline.counts.unseen == 1
+
+
+@pytest.mark.parametrize(
+    ("why", "stand", "hidden", "where"),
+    [
+        ("hidden 16 s: no time to drive in and out", range(18, 58), range(25, 40), None),
+        ("hidden 85 s: parked out of sight", range(18, 120), range(25, 109), None),
+        ("in the yard: nothing to reach into", range(18, 58), range(25, 50), (26_000.0, 8_000.0)),
+    ],
+)
+def test_outside_the_rule_the_clips_decide(
+    why: str, stand: range, hidden: range, where: tuple[float, float] | None
+) -> None:
+    script = route(
+        [(range(2, 12), YARD), (stand, where or BEFORE_FURNACE_3)], stand.stop + 4, hidden
+    )
+    classifier = ScriptedClassifier(script=[GRASPED, NOTHING])
+    pipeline, sink, _, _ = run(script, classifier, site=REACH_IN)
+    assert [f.activity for f, _ in sink.facts] == ["grasp"], why
+    assert pipeline.counts.reached_in == 0
+
+
+def test_the_reach_in_window_must_be_a_window() -> None:
+    thresholds = SITE.thresholds.model_dump()
+    with pytest.raises(ValueError, match="reach_in_max_s needs reach_in_min_s"):
+        Thresholds.model_validate({**thresholds, "reach_in_max_s": 80.0})
+    with pytest.raises(ValueError, match=r"reach_in_max_s \(10 s\) is shorter than reach_in_min"):
+        Thresholds.model_validate({**thresholds, "reach_in_min_s": 18.0, "reach_in_max_s": 10.0})
+    assert Thresholds.model_validate({**thresholds, "reach_in_min_s": 18.0}).reach_in_max_s is None
+
+
+def test_a_reach_in_clip_sure_of_its_handling_decides_over_the_load() -> None:
+    # a false grasp in the yard leaves the crane "loaded"; the furnace's clip is sure of a grasp
+    sure = (0.95, 0.03, 0.02)
+    classifier = ScriptedClassifier(script=[GRASPED, sure])
+    _, sink, _, _ = run(grasp_then_reach_in(range(25, 50)), classifier, site=REACH_IN)
+    _, grasp = (fact for fact, _ in sink.facts)
+    assert isinstance(grasp, ActivityObserved)
+    assert grasp.activity == "grasp"
+    assert grasp.confidence == pytest.approx(0.95)
+
+
+@pytest.mark.parametrize(
+    ("holding", "fused", "expected"),
+    [
+        (True, (0.85, 0.1, 0.05), "release"),
+        (False, (0.05, 0.85, 0.1), "grasp"),
+        (None, (0.3, 0.2, 0.5), "grasp"),
+        (None, (0.2, 0.3, 0.5), "release"),
+    ],
+)
+def test_reach_in_decision_follows_the_load_and_else_the_likelier_handling(
+    holding: bool | None, fused: tuple[float, float, float], expected: str
+) -> None:
+    probabilities = dict(zip(LABELS, fused, strict=True))
+    classified = ActivityDecision("none", 0.5, probabilities, (probabilities,))
+    decision = reach_in_decision(holding, classified)
+    assert decision is not None
+    assert decision.activity == expected
+    assert decision.confidence == pytest.approx(fused[0] + fused[1])
+    assert reach_in_decision(None, None) is None
+    unclassified = reach_in_decision(True, None)
+    assert unclassified is not None
+    assert (unclassified.activity, unclassified.views) == ("release", ())
 
 
 def test_the_observer_is_told_of_every_classification_none_included() -> None:

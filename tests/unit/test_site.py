@@ -399,6 +399,8 @@ def test_camera_source_is_redacted_in_the_public_view() -> None:
         "handling_height_mm": None,
         "stillness_median_fixes": 5,
         "min_handling_s": 8.0,
+        "reach_in_min_s": None,
+        "reach_in_max_s": None,
     }
 
 
