@@ -115,7 +115,9 @@ def test_the_image_is_python_311_slim_with_the_models_and_the_built_web_app() ->
     stages = re.findall(r"^FROM (\S+)", text, re.MULTILINE)
     assert stages[-1] == "python:3.11-slim"
     assert any(stage.startswith("node:") for stage in stages[:-1])
-    assert re.search(r"^RUN pip install \.", text, re.MULTILINE)
+    # the image runs the releases the project was measured with (requirements.lock)
+    assert re.search(r"^COPY .*requirements\.lock", text, re.MULTILINE)
+    assert re.search(r"^RUN pip install -c requirements\.lock \.", text, re.MULTILINE)
     assert re.search(r"^COPY models/ ", text, re.MULTILINE)
     assert re.search(r"^COPY --from=web \S*frontend/dist", text, re.MULTILINE)
     assert re.search(r"^USER (?!root)", text, re.MULTILINE)
