@@ -399,7 +399,7 @@ def observed_fact(
     x, y = stand_point(fixes, hidden)
     region = site.reached_into(x, y)
     if region is not None:
-        x, y = region.reach_point(x)
+        x, y = region.reach_point(x, y)
     return ActivityObserved(
         id=keyed_event_id(site.name, crane, "ActivityObserved", t_act),
         time=t_act,

@@ -77,6 +77,14 @@ class Region(_SiteModel):
     polygon: tuple[Point2, ...] = Field(
         min_length=3, description="Vertices (x, y) in mm, in order, not closed."
     )
+    reach_depth_mm: float | None = Field(
+        default=None,
+        gt=0,
+        description=(
+            "How far past its edge on the cranes' side a crane reaching in sets a piece down "
+            "(a furnace's hearth behind the door line). Unset: half the region's depth."
+        ),
+    )
 
     @field_validator("polygon")
     @classmethod
@@ -102,14 +110,20 @@ class Region(_SiteModel):
             for a, b in zip(corners, [*corners[1:], *corners[:1]], strict=True)
         )
 
-    def reach_point(self, bridge_x: float) -> tuple[float, float]:
-        """Where a crane at ``bridge_x`` handles inside the region when it reaches in with its
-        trolley (along y, across the rails): at its bridge's x, kept within the region's width,
-        half way through the region's depth. Cameras see only a furnace's door; this is the
-        best guess at where inside the piece lies."""
+    def reach_point(self, bridge_x: float, stand_y: float) -> tuple[float, float]:
+        """Where a crane standing at (``bridge_x``, ``stand_y``) handles inside the region when
+        it reaches in with its trolley (along y, across the rails): at its bridge's x, kept
+        within the region's width, ``reach_depth_mm`` past the region's edge on the crane's
+        side (within the region), or half way through its depth when that is unset. Cameras
+        see only a furnace's door; this is the best guess at where inside the piece lies."""
         xs = [x for x, _ in self.polygon]
         ys = [y for _, y in self.polygon]
-        return min(max(bridge_x, min(xs)), max(xs)), (min(ys) + max(ys)) / 2
+        x = min(max(bridge_x, min(xs)), max(xs))
+        low, high = min(ys), max(ys)
+        if self.reach_depth_mm is None:
+            return x, (low + high) / 2
+        depth = min(self.reach_depth_mm, high - low)
+        return x, low + depth if stand_y <= (low + high) / 2 else high - depth
 
 
 class Camera(_SiteModel):

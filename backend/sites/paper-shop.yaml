@@ -14,21 +14,28 @@ regions:
   - name: yard
     kind: yard
     polygon: [[0, 0], [67000, 0], [67000, 22800], [0, 22800]]
+  # A crane reaching into a furnace sets the piece on the hearth 2.5 m past the door line
+  # (the twin's furnace places, sim/scenarios/paper.yaml's furnace_depth_mm).
   - name: furnace-1
     kind: furnace
     polygon: [[500, 17000], [11600, 17000], [11600, 22800], [500, 22800]]
+    reach_depth_mm: 2500
   - name: furnace-2
     kind: furnace
     polygon: [[11900, 17000], [23000, 17000], [23000, 22800], [11900, 22800]]
+    reach_depth_mm: 2500
   - name: furnace-3
     kind: furnace
     polygon: [[23300, 17000], [34400, 17000], [34400, 22800], [23300, 22800]]
+    reach_depth_mm: 2500
   - name: furnace-4
     kind: furnace
     polygon: [[34700, 17000], [45800, 17000], [45800, 22800], [34700, 22800]]
+    reach_depth_mm: 2500
   - name: furnace-5
     kind: furnace
     polygon: [[46100, 17000], [57200, 17000], [57200, 22800], [46100, 22800]]
+    reach_depth_mm: 2500
   - name: forging
     kind: forging
     polygon: [[58500, 12000], [66500, 12000], [66500, 22300], [58500, 22300]]

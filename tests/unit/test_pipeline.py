@@ -275,7 +275,7 @@ def test_a_crane_hidden_at_its_stop_handled_in_the_middle_of_the_stretch_it_was_
     assert fact.id == keyed_event_id(SITE.name, CRANE_ID, "ActivityObserved", fact.time)
 
 
-def test_a_crane_hidden_before_a_furnace_handled_inside_it_half_way_through_its_depth() -> None:
+def test_a_crane_hidden_before_a_furnace_handled_inside_it_on_the_hearth() -> None:
     site = default_site()  # furnace-3: x 23.3-34.4 m, y 17-22.8 m
     seen = [(0, 15800.0), (1, 16300.0), (2, 16800.0), (40, 16600.0), (41, 16000.0)]
     fixes = [
@@ -285,13 +285,13 @@ def test_a_crane_hidden_before_a_furnace_handled_inside_it_half_way_through_its_
     fused = {"grasp": 0.05, "release": 0.9, "none": 0.05}
     decision = ActivityDecision("release", 0.9, fused, (fused,))
     fact = observed_fact(site, CRANE_ID, fixes, decision, (at(2), at(40)))
-    assert (fact.x, fact.y) == (27000.0, 19900.0)
+    assert (fact.x, fact.y) == (27000.0, 19500.0)  # reach_depth_mm past the door line
     region = site.region_at(fact.x, fact.y)
     assert region is not None
     assert region.name == "furnace-3"
     # seen the whole time before the door, it reached in all the same
     seen_throughout = observed_fact(site, CRANE_ID, fixes, decision, None)
-    assert (seen_throughout.x, seen_throughout.y) == (27000.0, 19900.0)
+    assert (seen_throughout.x, seen_throughout.y) == (27000.0, 19500.0)
     # hidden in the middle of the yard, nothing to reach into: where it was last seen
     yard = [f.model_copy(update={"y": f.y - 8000.0}) for f in fixes]
     assert observed_fact(site, CRANE_ID, yard, decision, (at(2), at(40))).y == 8800.0

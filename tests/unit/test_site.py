@@ -243,10 +243,27 @@ def test_a_crane_reaches_into_the_nearest_furnace_station_or_exit_within_reach(
     assert (region.name if region is not None else None) == reached
 
 
-def test_a_reach_point_is_at_the_bridge_half_way_in_and_within_the_region() -> None:
-    (furnace,) = (r for r in default_site().regions if r.name == "furnace-3")  # x 23.3-34.4 m
-    assert furnace.reach_point(28_000.0) == (28_000.0, 19_900.0)
-    assert furnace.reach_point(35_000.0) == (34_400.0, 19_900.0)
+def test_a_reach_point_is_at_the_bridge_on_the_hearth_and_within_the_region() -> None:
+    # furnace-3: x 23.3-34.4 m, door line at y = 17 m, 5.8 m deep, hearth 2.5 m past the door
+    (furnace,) = (r for r in default_site().regions if r.name == "furnace-3")
+    assert furnace.reach_depth_mm == 2_500.0
+    assert furnace.reach_point(28_000.0, 15_800.0) == (28_000.0, 19_500.0)
+    assert furnace.reach_point(35_000.0, 15_800.0) == (34_400.0, 19_500.0)
+
+
+def test_a_reach_point_is_half_way_in_without_a_reach_depth_and_never_past_the_far_edge() -> None:
+    (furnace,) = (r for r in default_site().regions if r.name == "furnace-3")
+    middle = furnace.model_copy(update={"reach_depth_mm": None})
+    assert middle.reach_point(28_000.0, 15_800.0) == (28_000.0, 19_900.0)
+    deep = furnace.model_copy(update={"reach_depth_mm": 9_000.0})
+    assert deep.reach_point(28_000.0, 15_800.0) == (28_000.0, 22_800.0)
+    # reached from beyond the region (a furnace on the near wall): measured from that edge
+    assert furnace.reach_point(28_000.0, 24_000.0) == (28_000.0, 20_300.0)
+
+
+def test_a_region_refuses_a_reach_depth_that_is_not_positive() -> None:
+    with pytest.raises(SiteError, match="reach_depth_mm"):
+        parse_site(SMALL_SITE.replace("kind: furnace,", "kind: furnace, reach_depth_mm: 0,", 1))
 
 
 def test_region_at_prefers_the_smaller_region_whatever_the_order() -> None:
