@@ -257,9 +257,9 @@ class Thresholds(_SiteModel):
         description=(
             "How long a crane must vanish at a stand before a furnace, the forging station or "
             "the exit (its trolley driving in, out of every camera's sight) for the stand to "
-            "count as a handling there whatever its clips show: a release if the crane holds a "
-            "piece by its own latest primitive, a grasp if not (workers/pipeline.py). Unset: "
-            "the classifier alone decides."
+            "count as a handling there whatever its clips show: the clip's if it is sure of "
+            "one, else a release if the crane's own latest primitive was a grasp, a grasp if "
+            "not (workers/pipeline.py). Unset: the classifier alone decides."
         ),
     )
     reach_in_max_s: float | None = Field(
