@@ -587,6 +587,7 @@ def test_outside_the_rule_the_clips_decide(
     )
     classifier = ScriptedClassifier(script=[GRASPED, NOTHING])
     pipeline, sink, _, _ = run(script, classifier, site=REACH_IN)
+    assert len(classifier.calls) == 2, why  # the second stand was classified: its clip said none
     assert [f.activity for f, _ in sink.facts] == ["grasp"], why
     assert pipeline.counts.reached_in == 0
 
