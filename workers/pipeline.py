@@ -21,9 +21,10 @@ Paper section 3.2 end to end, one time step at a time (DESIGN.md, "The data flow
 The handling gate: a grasp or a release lowers the gripper to the workpiece, so a crane that
 stands with its gripper high (a loaded crane waiting at travel height, a parked one) is not
 handling whatever its clip looks like. When the site sets ``thresholds.handling_height_mm``, a
-proposal is classified only if one of its multi-view fixes (the only ones with a measured
-height) lies at or below it, or if it has none, or if the crane was hidden for a stretch of it
-(nothing then says the gripper stayed up).
+proposal is classified only if ``LOWERED_FIXES`` of its multi-view fixes (the only ones with a
+measured height) lie at or below it (all of them, if it has fewer), or if it has none, or if the
+crane was hidden for a stretch of it (nothing then says the gripper stayed up). One low fix is
+not enough: a multi-view height is now and then off by more than the handling height's margin.
 
 The duration gate: the gripper coming down, closing or opening and rising again takes time, so
 a stand shorter than the site's ``thresholds.min_handling_s`` is not classified either (nor
@@ -118,6 +119,13 @@ last 15 minutes for its clip (a crane parked that long is waiting, not handling)
 RECENT_FACTS = 32
 """Per crane, how many of its latest fact ids are remembered to refuse a repeat."""
 EMITTED = frozenset({"grasp", "release"})
+LOWERED_FIXES = 3
+"""How many multi-view fixes at or below the site's handling height show that the gripper came
+down (the handling gate). The gripper stays low for many seconds of a grasp or a release: on
+the twin's paper days 1001, 1002 and 1003, every stand holding a true handling that had
+multi-view fixes and was never hidden had at least 9 such fixes; every stand without one had
+at most 2. On seed 1002 a loaded stop and an idle wait, the gripper at 1.8 m all along, each
+had one fix at 1.44-1.46 m among 20-54, and the classifier called both releases."""
 """The primitives that become facts; ``none`` changes no state (Table 1) and is not logged."""
 SURE_HANDLING = 0.9
 """At a reach-in, a clip this sure of a grasp or a release decides over the crane's load: the
@@ -667,7 +675,8 @@ class SitePipeline:
             # a crane hidden at its stop may have come down unseen
             return True
         heights = [f.z for f in proposal.fixes if f.quality == "multi_view"]
-        return not heights or min(heights) <= limit
+        low = sum(1 for z in heights if z <= limit)
+        return low >= min(LOWERED_FIXES, len(heights))
 
     def _brief(self, proposal: Proposal) -> bool:
         """Whether the stand is too short to hold a handling (module docstring, the gates)."""

@@ -226,8 +226,9 @@ class Thresholds(_SiteModel):
         gt=0,
         description=(
             "The highest the gripper is when it grasps or releases (the tallest workpiece plus "
-            "a margin for the height's error). A stationary interval whose multi-view fixes all "
-            "stay above it is not handling and is not classified; unset, every one is."
+            "a margin for the height's error). A stationary interval with fewer than three "
+            "multi-view fixes at or below it (fewer than all, if it has under three) is not "
+            "handling and is not classified; unset, every one is."
         ),
     )
     stillness_median_fixes: int = Field(

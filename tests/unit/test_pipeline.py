@@ -29,6 +29,7 @@ from workers.detections import CRANE, Detections
 from workers.localization import Observation, StepAssignment
 from workers.perception import FrontEnd, PerceptionStep, StageSeconds
 from workers.pipeline import (
+    LOWERED_FIXES,
     Crop,
     CropBuffer,
     Decision,
@@ -91,20 +92,24 @@ class Instant:
 
 
 def stop_and_go(
-    stop: range = range(5, 15), end: int = 20, seen_by: Mapping[str, set[int]] | None = None
+    stop: range = range(5, 15),
+    end: int = 20,
+    seen_by: Mapping[str, set[int]] | None = None,
+    down: int = 2,
 ) -> list[Instant]:
     """crane-1 moving 2 m a step, standing still over ``stop`` (10 mm of jitter; hoist down
-    to the floor for two steps in the middle), then moving again. c1 and c3 see it throughout,
-    c2 only where ``seen_by`` says (default: two instants of the stop)."""
+    to the floor for ``down`` steps in the middle), then moving again. c1 and c3 see it
+    throughout, c2 only where ``seen_by`` says (default: two instants of the stop)."""
     seen_by = seen_by or {"c1": set(range(end)), "c2": {7, 8}, "c3": set(range(end))}
     instants = []
     middle = stop.start + len(stop) // 2
+    lowered = range(middle - 1, middle - 1 + down)
     for k in range(end):
         if k < stop.start:
             x, z = 10_000.0 + 2_000 * k, 3_000.0
         elif k in stop:
             x = 10_000.0 + 2_000 * stop.start + 10 * (k % 2)
-            z = 0.0 if k in (middle - 1, middle) else 3_000.0
+            z = 0.0 if k in lowered else 3_000.0
         else:
             x, z = 10_000.0 + 2_000 * (stop.start + k - stop.stop + 1), 3_000.0
         cameras = tuple(c for c in ("c1", "c2", "c3") if k in seen_by[c])
@@ -350,11 +355,45 @@ def raised(script: Sequence[Instant], quality: str = "multi_view") -> list[Insta
     return out
 
 
+def seen_from_two_views_only_at(script: Sequence[Instant], instants: set[int]) -> list[Instant]:
+    """The script with its fixes single-view (no measured height) but at ``instants``."""
+    out = []
+    for k, instant in enumerate(script):
+        position = instant.position
+        if position is not None:
+            quality = "multi_view" if k in instants else "single_view"
+            position = position.model_copy(update={"quality": quality})
+        out.append(Instant(position, instant.cameras))
+    return out
+
+
 def test_a_stop_where_the_gripper_came_down_is_classified_under_the_gate() -> None:
-    pipeline, sink, classifier, _ = run(stop_and_go(), site=GATED)
+    pipeline, sink, classifier, _ = run(stop_and_go(down=LOWERED_FIXES), site=GATED)
     assert len(classifier.calls) == 1
     assert len(sink.facts) == 1
     assert pipeline.counts.raised == 0
+
+
+def test_a_height_or_two_below_the_gate_in_a_stop_at_travel_height_is_not_handling() -> None:
+    # Eight of the stop's ten multi-view heights are 3 m up: the two low ones are not enough.
+    assert LOWERED_FIXES == 3
+    pipeline, sink, classifier, _ = run(stop_and_go(down=2), site=GATED)
+    assert classifier.calls == []
+    assert sink.facts == []
+    assert pipeline.counts.raised == 1
+
+
+def test_a_stop_with_fewer_multi_view_fixes_than_the_gate_asks_needs_all_of_them_low() -> None:
+    # The stop (5-14) is low at 9 and 10; two views see it there only.
+    low_only = seen_from_two_views_only_at(stop_and_go(down=2), {9, 10})
+    pipeline, _, classifier, _ = run(low_only, site=GATED)
+    assert len(classifier.calls) == 1
+    assert pipeline.counts.raised == 0
+    # Seen from two views at 8 (3 m up) and 9 (down) only: one of two is not all.
+    mixed = seen_from_two_views_only_at(stop_and_go(down=2), {8, 9})
+    pipeline, _, classifier, _ = run(mixed, site=GATED)
+    assert classifier.calls == []
+    assert pipeline.counts.raised == 1
 
 
 def test_a_stop_with_the_gripper_high_in_every_multi_view_fix_is_not_handling() -> None:
