@@ -65,7 +65,10 @@ Streaming recognition (issue 5 item 1; off unless ``StreamingSettings`` are give
 crane's proposal is open and has at least ``min_fixes`` fixes, its interval so far is classified
 every ``every_fixes`` fixes; the fact is emitted as soon as the decision is a grasp or a release
 with probability at least ``threshold`` and the same label held for ``agreeing_checks``
-consecutive checks. That proposal is then not classified again when it closes.
+consecutive checks. That proposal is then not classified again when it closes. A stand the
+reach-in rule decides is decided at the crane's first fix after its hidden stretch, with the
+clips so far: the rule needs no more of the stand, and the crane may stand a while before it
+drives off (if neither the load nor a clip says how, the stand's close decides).
 
 Latency is kept "as if read at real pace": each emitted fact carries a ``Decision`` whose
 ``decided_at`` is the time of the frame whose step decided it plus the wall seconds that step
@@ -466,6 +469,8 @@ class _Streamed:
     label: str | None = None
     agreeing: int = 0
     emitted: bool = False
+    reach_in_checked: bool = False
+    """Whether the reach-in rule has had its say on the run (once, when the crane came back)."""
 
 
 @dataclass(frozen=True)
@@ -594,30 +599,35 @@ class SitePipeline:
         if self._brief(proposal):
             self.counts.brief += 1
             return None
-        outcome = self._classify(proposal)
         reached_in = self._reached_in(proposal)
-        if outcome is None and not reached_in:
-            self.counts.unseen += 1
-            return None
-        classified: ActivityDecision | None = None
-        cameras: tuple[str, ...] = ()
-        clip_s = classification_s = 0.0
-        if outcome is not None:
-            classified, cameras, clip_s, classification_s = outcome
-            self._notify(proposal, classified, cameras)
-        decision = (
-            reach_in_decision(self._holding.get(proposal.crane), classified)
-            if reached_in
-            else classified
-        )
+        decision, cameras, clip_s, classification_s = self._decide(proposal, reached_in)
         if decision is None:
-            self.counts.unseen += 1  # reached in, but neither its load nor a clip says how
+            # no clip to classify, or reached in but neither its load nor a clip says how
+            self.counts.unseen += 1
             return None
         if decision.activity not in EMITTED:
             return None
         if reached_in:
             self.counts.reached_in += 1
         return self._emit(proposal, decision, cameras, now, began, clip_s, classification_s, False)
+
+    def _decide(
+        self, proposal: Proposal, reached_in: bool
+    ) -> tuple[ActivityDecision | None, tuple[str, ...], float, float]:
+        """The proposal's clips classified, and the reach-in rule applied if it reached in: the
+        decision (None if nothing says), the views classified, the clip and classification
+        seconds."""
+        outcome = self._classify(proposal)
+        classified: ActivityDecision | None = None
+        cameras: tuple[str, ...] = ()
+        clip_s = classification_s = 0.0
+        if outcome is not None:
+            classified, cameras, clip_s, classification_s = outcome
+            self._notify(proposal, classified, cameras)
+        if not reached_in:
+            return classified, cameras, clip_s, classification_s
+        decision = reach_in_decision(self._holding.get(proposal.crane), classified)
+        return decision, cameras, clip_s, classification_s
 
     def _stream(self, crane: str, now: datetime, began: float) -> Decision | None:
         settings = self.streaming
@@ -628,13 +638,21 @@ class SitePipeline:
         state = self._streamed.get(crane)
         if state is None or state.start != run.start:
             state = self._streamed[crane] = _Streamed(run.start)
+        if state.emitted:
+            return None
+        if not state.reach_in_checked and self._reached_in(run):
+            # Back in sight after reaching in: the rule's answer needs nothing more from the
+            # stand, and waiting for the crane to drive off only delays it.
+            state.reach_in_checked = True
+            decision, cameras, clip_s, classification_s = self._decide(run, True)
+            if decision is None:
+                return None  # the stand's close decides, with the clips it has by then
+            state.emitted = True
+            self.counts.reached_in += 1
+            self.counts.streamed += 1
+            return self._emit(run, decision, cameras, now, began, clip_s, classification_s, True)
         count = len(run.fixes)
-        if (
-            state.emitted
-            or count < settings.min_fixes
-            or self._brief(run)
-            or not self._lowered(run)
-        ):
+        if count < settings.min_fixes or self._brief(run) or not self._lowered(run):
             return None
         if (count - settings.min_fixes) % settings.every_fixes:
             return None

@@ -737,6 +737,48 @@ def test_streaming_that_is_never_confident_leaves_the_decision_to_the_closed_sto
     assert len(classifier.calls) == 8
 
 
+def test_streaming_decides_a_reach_in_when_the_crane_comes_back_not_when_it_drives_off() -> None:
+    # Before furnace-3 from 18 s to 57 s, hidden from 25 s to 49 s; every clip says none.
+    script = route([(range(18, 58), BEFORE_FURNACE_3)], 62, range(25, 50))
+    pipeline, sink, _, decided = run(
+        script, FakeClassifier("none", 0.9), streaming=STREAMING, site=REACH_IN
+    )
+    [(fact, decision)] = sink.facts
+    assert decision.streaming
+    assert decision.closed_at == at(50)  # its first fix after the hidden stretch
+    assert fact.time == at(37)  # still the middle of the hidden stretch
+    assert decided == [decision]  # and nothing more when the stand closed at 58 s
+    assert pipeline.counts.reached_in == 1
+    assert pipeline.counts.streamed == 1
+    # Without streaming, the same stand is decided when the crane drives off.
+    _, plain, _, _ = run(script, FakeClassifier("none", 0.9), site=REACH_IN)
+    [(same, closed)] = plain.facts
+    assert not closed.streaming
+    assert closed.closed_at == at(58)
+    assert (same.activity, same.time) == (fact.activity, fact.time)
+
+
+def test_a_reach_in_with_nothing_to_say_when_the_crane_comes_back_is_decided_at_the_close() -> None:
+    # Seen twice before hiding and once after: three frames, no clip, and no load yet. By the
+    # close the stand has a clip, and the clip makes a release likelier.
+    script = route([(range(18, 58), BEFORE_FURNACE_3)], 62, range(20, 50))
+    unsure = (0.1, 0.2, 0.7)
+    classifier = ScriptedClassifier(script=[unsure] * 10)
+    pipeline, sink, _, _ = run(
+        script,
+        classifier,
+        streaming=StreamingSettings(min_fixes=4, every_fixes=10, threshold=0.9),
+        site=REACH_IN,
+    )
+    [(fact, decision)] = sink.facts
+    assert not decision.streaming
+    assert decision.closed_at == at(58)
+    assert isinstance(fact, ActivityObserved)
+    assert fact.activity == "release"
+    assert pipeline.counts.reached_in == 1
+    assert pipeline.counts.streamed == 0
+
+
 def test_streaming_settings_refuse_nonsense() -> None:
     with pytest.raises(ValueError, match="threshold"):
         StreamingSettings(threshold=0.0)
