@@ -14,7 +14,8 @@ Paper section 3.2 end to end, one time step at a time (DESIGN.md, "The data flow
    the median (x, y) of the stand's fixes, with the fused probability as confidence; one made
    before a furnace, the press or the exit is placed inside it (``observed_fact``). A crane
    hidden for a stretch of its stop (``Proposal.longest_hidden``: reaching into a furnace)
-   handled while hidden: t_act is then the middle of that stretch. The crops taken
+   handled while hidden: t_act is then the site's share of that stretch, the middle unless the
+   site says later (``thresholds.hidden_grasp_at`` and ``hidden_release_at``). The crops taken
    at a proposal's outliers (one-view sightings elsewhere that were not the crane,
    ``Proposal.outliers``) are no part of its clips.
 
@@ -386,7 +387,8 @@ def observed_fact(
 ) -> ActivityObserved:
     """The primitive at t_act, with a deterministic id: eq. 5 over the fixes, or, when the
     crane was hidden for a stretch of its stop (``Proposal.longest_hidden``: inside a furnace,
-    at the press), the middle of that stretch.
+    at the press), the site's share of that stretch for the activity
+    (``thresholds.hidden_grasp_at`` or ``hidden_release_at``; 0.5, the middle, by default).
 
     Where: a crane seen throughout stands where the median (x, y) of its fixes puts it (it
     stands still, and one view alone places it metres off now and then), at the height of the
@@ -403,7 +405,13 @@ def observed_fact(
         fix = min(fixes, key=lambda f: abs((f.time - t_act).total_seconds()))
     else:
         vanished, reappeared = hidden
-        t_act = vanished + (reappeared - vanished) / 2
+        thresholds = site.thresholds
+        share = (
+            thresholds.hidden_grasp_at
+            if decision.activity == "grasp"
+            else thresholds.hidden_release_at
+        )
+        t_act = vanished + (reappeared - vanished) * share
         # the log keeps times to the millisecond: the id must be the one the stored time gives
         t_act = t_act.replace(microsecond=t_act.microsecond // 1000 * 1000)
         fix = max((f for f in fixes if f.time <= vanished), key=lambda f: f.time)

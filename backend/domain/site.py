@@ -273,6 +273,25 @@ class Thresholds(_SiteModel):
         ),
     )
 
+    hidden_grasp_at: float = Field(
+        default=0.5,
+        ge=0,
+        le=1,
+        description=(
+            "Where in the stretch a crane was hidden at its stand (inside a furnace, at the "
+            "press) a grasp's instant lies, as a share of the stretch from its last fix before "
+            "(0) to its first fix after (1). The tongs open and line up before they close on "
+            "the piece, and only the lift and the drive out follow, so the instant lies past "
+            "the middle (workers/pipeline.py). 0.5: the middle."
+        ),
+    )
+    hidden_release_at: float = Field(
+        default=0.5,
+        ge=0,
+        le=1,
+        description=("The same for a release: the tongs line up and come down before they open."),
+    )
+
     @model_validator(mode="after")
     def _reach_in_window(self) -> Thresholds:
         low, high = self.reach_in_min_s, self.reach_in_max_s

@@ -55,11 +55,14 @@ SITE = _PAPER_SHOP.model_copy(
                 "min_handling_s": 0,
                 "reach_in_min_s": None,
                 "reach_in_max_s": None,
+                "hidden_grasp_at": 0.5,
+                "hidden_release_at": 0.5,
             }
         )
     }
 )
-"""The paper's shop without the handling and duration gates and the reach-in rule, and with eq. 4
+"""The paper's shop without the handling and duration gates and the reach-in rule, a handling
+made out of sight placed in the middle of its hidden stretch, and with eq. 4
 on the raw fixes
 (the scripts' stops start and end at the fix they say): most tests here are about everything
 else."""
@@ -561,6 +564,28 @@ def test_a_loaded_crane_hidden_before_a_furnace_released_there_though_its_clips_
         site=SITE,
     )
     assert [f.activity for f, _ in plain.facts if isinstance(f, ActivityObserved)] == ["grasp"]
+
+
+def test_a_handling_made_out_of_sight_lies_at_the_sites_share_of_the_hidden_stretch() -> None:
+    # hidden from 25 s to 49 s: the stretch runs from its last fix, 24 s, to its next, 50 s
+    late = REACH_IN.model_copy(
+        update={
+            "thresholds": REACH_IN.thresholds.model_copy(
+                update={"hidden_grasp_at": 0.65, "hidden_release_at": 0.58}
+            )
+        }
+    )
+    classifier = ScriptedClassifier(script=[GRASPED, NOTHING])
+    _, sink, _, _ = run(grasp_then_reach_in(range(25, 50)), classifier, site=late)
+    _, release = (fact for fact, _ in sink.facts)
+    assert release.time == at(24) + timedelta(seconds=26 * 0.58)
+    # an empty crane grasps there, at its own share
+    script = route([(range(18, 58), BEFORE_FURNACE_3)], 62, range(25, 50))
+    _, sink, _, _ = run(script, ScriptedClassifier(script=[(0.1, 0.05, 0.85)]), site=late)
+    [(grasp, _)] = sink.facts
+    assert isinstance(grasp, ActivityObserved)
+    assert grasp.activity == "grasp"
+    assert grasp.time == at(24) + timedelta(seconds=26 * 0.65)
 
 
 def test_an_empty_crane_hidden_before_a_furnace_grasps_there_though_its_clips_say_release() -> None:
