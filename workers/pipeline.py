@@ -15,7 +15,8 @@ Paper section 3.2 end to end, one time step at a time (DESIGN.md, "The data flow
    before a furnace, the press or the exit is placed inside it (``observed_fact``). A crane
    hidden for a stretch of its stop (``Proposal.longest_hidden``: reaching into a furnace)
    handled while hidden: t_act is then the site's share of that stretch, the middle unless the
-   site says later (``thresholds.hidden_grasp_at`` and ``hidden_release_at``). The crops taken
+   site says later (``thresholds.grasp_at`` and ``release_at``); so is it, of the whole stand,
+   for a crane seen along one line of sight only (no measured height for eq. 5). The crops taken
    at a proposal's outliers (one-view sightings elsewhere that were not the crane,
    ``Proposal.outliers``) are no part of its clips.
 
@@ -123,6 +124,12 @@ last 15 minutes for its clip (a crane parked that long is waiting, not handling)
 RECENT_FACTS = 32
 """Per crane, how many of its latest fact ids are remembered to refuse a repeat."""
 EMITTED = frozenset({"grasp", "release"})
+MEASURED_HEIGHTS = 3
+"""How many multi-view fixes (the only ones with a measured height) a stand needs for eq. 5's
+t_act. With fewer, the other fixes' heights are the last measured one held, the density's
+lowest band is the whole stand, and its peak is wherever the crane stood densest: on the twin's
+validation days (paper, seeds 1001 and 1003) eq. 5 put the 4 grasps seen by one camera role
+only 21-35 s off, the 8 handlings with heights 0-10 s."""
 LOWERED_FIXES = 3
 """How many multi-view fixes at or below the site's handling height show that the gripper came
 down (the handling gate). The gripper stays low for many seconds of a grasp or a release: on
@@ -387,8 +394,10 @@ def observed_fact(
 ) -> ActivityObserved:
     """The primitive at t_act, with a deterministic id: eq. 5 over the fixes, or, when the
     crane was hidden for a stretch of its stop (``Proposal.longest_hidden``: inside a furnace,
-    at the press), the site's share of that stretch for the activity
-    (``thresholds.hidden_grasp_at`` or ``hidden_release_at``; 0.5, the middle, by default).
+    at the press), the site's share of that stretch for the activity (``thresholds.grasp_at``
+    or ``release_at``; 0.5, the middle, by default), and the same share of the stand when
+    fewer than ``MEASURED_HEIGHTS`` of its fixes are multi-view (eq. 5 finds the gripper's
+    lowest dwell, and the heights of one view's fixes are held, not measured).
 
     Where: a crane seen throughout stands where the median (x, y) of its fixes puts it (it
     stands still, and one view alone places it metres off now and then), at the height of the
@@ -400,21 +409,20 @@ def observed_fact(
 
     Its confidence is the decision's, clamped to [0, 1]; none for a decision no view clip was
     classified for (``reach_in_decision`` without a clip)."""
-    if hidden is None:
-        t_act = representative_time(fixes)
-        fix = min(fixes, key=lambda f: abs((f.time - t_act).total_seconds()))
-    else:
+    thresholds = site.thresholds
+    share = thresholds.grasp_at if decision.activity == "grasp" else thresholds.release_at
+    if hidden is not None:
         vanished, reappeared = hidden
-        thresholds = site.thresholds
-        share = (
-            thresholds.hidden_grasp_at
-            if decision.activity == "grasp"
-            else thresholds.hidden_release_at
-        )
-        t_act = vanished + (reappeared - vanished) * share
-        # the log keeps times to the millisecond: the id must be the one the stored time gives
-        t_act = t_act.replace(microsecond=t_act.microsecond // 1000 * 1000)
+        t_act = _to_millisecond(vanished + (reappeared - vanished) * share)
         fix = max((f for f in fixes if f.time <= vanished), key=lambda f: f.time)
+    else:
+        if sum(1 for f in fixes if f.quality == "multi_view") < MEASURED_HEIGHTS:
+            # eq. 5 looks for the gripper's lowest dwell, and no height of it was measured
+            first, last = fixes[0].time, fixes[-1].time
+            t_act = _to_millisecond(first + (last - first) * share)
+        else:
+            t_act = representative_time(fixes)
+        fix = min(fixes, key=lambda f: abs((f.time - t_act).total_seconds()))
     x, y = stand_point(fixes, hidden)
     region = site.reached_into(x, y)
     if region is not None:
@@ -429,6 +437,12 @@ def observed_fact(
         z=fix.z,
         confidence=min(1.0, max(0.0, decision.confidence)) if decision.views else None,
     )
+
+
+def _to_millisecond(time_: datetime) -> datetime:
+    """The log keeps times to the millisecond: a fact's id must be the one its stored time
+    gives."""
+    return time_.replace(microsecond=time_.microsecond // 1000 * 1000)
 
 
 def stand_point(

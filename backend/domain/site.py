@@ -273,19 +273,20 @@ class Thresholds(_SiteModel):
         ),
     )
 
-    hidden_grasp_at: float = Field(
+    grasp_at: float = Field(
         default=0.5,
         ge=0,
         le=1,
         description=(
-            "Where in the stretch a crane was hidden at its stand (inside a furnace, at the "
-            "press) a grasp's instant lies, as a share of the stretch from its last fix before "
-            "(0) to its first fix after (1). The tongs open and line up before they close on "
-            "the piece, and only the lift and the drive out follow, so the instant lies past "
-            "the middle (workers/pipeline.py). 0.5: the middle."
+            "Where a grasp's instant lies when no camera pair measured the gripper coming "
+            "down: as a share of the stretch the crane was hidden at its stand (inside a "
+            "furnace, at the press), from its last fix before (0) to its first after (1), or "
+            "of the whole stand when it was in sight but seen along one line of sight only. "
+            "The tongs line up, come down and close on the piece, and only the lift follows, "
+            "so the instant lies past the middle (workers/pipeline.py). 0.5: the middle."
         ),
     )
-    hidden_release_at: float = Field(
+    release_at: float = Field(
         default=0.5,
         ge=0,
         le=1,

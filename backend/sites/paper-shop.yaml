@@ -145,11 +145,12 @@ thresholds:
   # press and the far furnaces shows the crane too small for its clips to tell.
   reach_in_min_s: 18
   reach_in_max_s: 80
-  # A handling made out of sight happens late in the hidden stretch: on the twin's validation
-  # days (paper, seeds 1001 and 1003) the median grasp fell at 65 % of it and the median
-  # release at 58 % (models/activity.md).
-  hidden_grasp_at: 0.65
-  hidden_release_at: 0.58
+  # A handling no two views measured the gripper of happens late in the crane's hidden stretch
+  # (or its stand): on the twin's validation days (paper, seeds 1001 and 1003) the median grasp
+  # fell at 65 % of the hidden stretch and the median release at 58 %; the grasps in sight of
+  # one camera role only at 65 % of their stands (models/activity.md).
+  grasp_at: 0.65
+  release_at: 0.58
   # A grasp or a release takes the tongs down and up again: among the pipeline stands of the
   # activity dataset's training days (DATA/pipeline-*.jsonl: start, end, label; models/activity.md)
   # 1 of 226 with a handling was shorter than 8 s, and 203 of 671 without one.

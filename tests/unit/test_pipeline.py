@@ -55,8 +55,8 @@ SITE = _PAPER_SHOP.model_copy(
                 "min_handling_s": 0,
                 "reach_in_min_s": None,
                 "reach_in_max_s": None,
-                "hidden_grasp_at": 0.5,
-                "hidden_release_at": 0.5,
+                "grasp_at": 0.5,
+                "release_at": 0.5,
             }
         )
     }
@@ -566,26 +566,39 @@ def test_a_loaded_crane_hidden_before_a_furnace_released_there_though_its_clips_
     assert [f.activity for f, _ in plain.facts if isinstance(f, ActivityObserved)] == ["grasp"]
 
 
+LATE = REACH_IN.model_copy(
+    update={
+        "thresholds": REACH_IN.thresholds.model_copy(update={"grasp_at": 0.65, "release_at": 0.58})
+    }
+)
+"""The reach-in rule, with grasps placed at 65 % and releases at 58 % of what no height shows."""
+
+
 def test_a_handling_made_out_of_sight_lies_at_the_sites_share_of_the_hidden_stretch() -> None:
     # hidden from 25 s to 49 s: the stretch runs from its last fix, 24 s, to its next, 50 s
-    late = REACH_IN.model_copy(
-        update={
-            "thresholds": REACH_IN.thresholds.model_copy(
-                update={"hidden_grasp_at": 0.65, "hidden_release_at": 0.58}
-            )
-        }
-    )
     classifier = ScriptedClassifier(script=[GRASPED, NOTHING])
-    _, sink, _, _ = run(grasp_then_reach_in(range(25, 50)), classifier, site=late)
+    _, sink, _, _ = run(grasp_then_reach_in(range(25, 50)), classifier, site=LATE)
     _, release = (fact for fact, _ in sink.facts)
     assert release.time == at(24) + timedelta(seconds=26 * 0.58)
     # an empty crane grasps there, at its own share
     script = route([(range(18, 58), BEFORE_FURNACE_3)], 62, range(25, 50))
-    _, sink, _, _ = run(script, ScriptedClassifier(script=[(0.1, 0.05, 0.85)]), site=late)
+    _, sink, _, _ = run(script, ScriptedClassifier(script=[(0.1, 0.05, 0.85)]), site=LATE)
     [(grasp, _)] = sink.facts
     assert isinstance(grasp, ActivityObserved)
     assert grasp.activity == "grasp"
     assert grasp.time == at(24) + timedelta(seconds=26 * 0.65)
+
+
+def test_a_stand_seen_along_one_line_of_sight_only_is_handled_at_the_sites_share_of_it() -> None:
+    # Every fix single-view: the heights are held, not measured, so eq. 5 has no bottom to
+    # find. The stand's fixes run from 5 s to 14 s.
+    _, sink, _, _ = run(raised(stop_and_go(), "single_view"), site=LATE)
+    [(grasp, _)] = sink.facts
+    assert grasp.time == at(5) + timedelta(seconds=9 * 0.65)
+    # Two views measured every height of it: eq. 5 finds the gripper's lowest dwell.
+    _, sink, _, _ = run(stop_and_go(), site=LATE)
+    [(grasp, _)] = sink.facts
+    assert grasp.time in (at(9), at(10))
 
 
 def test_an_empty_crane_hidden_before_a_furnace_grasps_there_though_its_clips_say_release() -> None:

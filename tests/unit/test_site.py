@@ -99,7 +99,7 @@ def test_default_site_is_the_papers_shop() -> None:
     assert site.thresholds.delta_mm == 800
     assert site.thresholds.handling_height_mm == 1500  # the gripper comes down to handle
     # out of sight, a handling happens late in the stretch: the tongs work first
-    assert (site.thresholds.hidden_grasp_at, site.thresholds.hidden_release_at) == (0.65, 0.58)
+    assert (site.thresholds.grasp_at, site.thresholds.release_at) == (0.65, 0.58)
     assert {(c.travel_height_mm, c.max_height_mm) for c in site.cranes} == {(1800, 4500)}
     assert {c.tong_length_mm for c in site.cranes} == {1800}  # the twin's tongs
     assert site.localization is None
@@ -264,8 +264,8 @@ def test_a_reach_point_is_half_way_in_without_a_reach_depth_and_never_past_the_f
 
 
 def test_a_share_of_the_hidden_stretch_outside_it_is_refused_with_its_field_named() -> None:
-    with pytest.raises(SiteError, match=r"thresholds\.hidden_grasp_at"):
-        parse_site(SMALL_SITE.replace("delta_mm: 800}", "delta_mm: 800, hidden_grasp_at: 1.2}"))
+    with pytest.raises(SiteError, match=r"thresholds\.grasp_at"):
+        parse_site(SMALL_SITE.replace("delta_mm: 800}", "delta_mm: 800, grasp_at: 1.2}"))
 
 
 def test_a_region_refuses_a_reach_depth_that_is_not_positive() -> None:
@@ -425,8 +425,8 @@ def test_camera_source_is_redacted_in_the_public_view() -> None:
         "min_handling_s": 8.0,
         "reach_in_min_s": None,
         "reach_in_max_s": None,
-        "hidden_grasp_at": 0.5,
-        "hidden_release_at": 0.5,
+        "grasp_at": 0.5,
+        "release_at": 0.5,
     }
 
 
