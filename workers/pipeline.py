@@ -68,9 +68,10 @@ crane's proposal is open and has at least ``min_fixes`` fixes, its interval so f
 every ``every_fixes`` fixes; the fact is emitted as soon as the decision is a grasp or a release
 with probability at least ``threshold`` and the same label held for ``agreeing_checks``
 consecutive checks. That proposal is then not classified again when it closes. A stand the
-reach-in rule decides is decided at the crane's first fix after its hidden stretch, with the
-clips so far: the rule needs no more of the stand, and the crane may stand a while before it
-drives off (if neither the load nor a clip says how, the stand's close decides).
+reach-in rule decides by the crane's load is decided at the crane's first fix after its hidden
+stretch: the load needs no more of the stand, and the crane may stand a while before it drives
+off. There the clip so far gives the fact its confidence but does not decide (it has not seen
+the crane come out); before the crane's first primitive, the stand's close decides.
 
 Latency is kept "as if read at real pace": each emitted fact carries a ``Decision`` whose
 ``decided_at`` is the time of the frame whose step decided it plus the wall seconds that step
@@ -457,19 +458,22 @@ def stand_point(
 
 
 def reach_in_decision(
-    holding: bool | None, classified: ActivityDecision | None
+    holding: bool | None, classified: ActivityDecision | None, *, by_clip: bool = True
 ) -> ActivityDecision | None:
     """The primitive of a stand the crane reached in at (module docstring, the reach-in rule):
     the classifier's when it is at least ``SURE_HANDLING`` sure of a grasp or a release; else
     from the crane's load when it is known, else the likelier handling by the classifier, with
-    the classifier's probability of a handling as confidence. ``None``: nothing tells."""
+    the classifier's probability of a handling as confidence. ``None``: nothing tells.
+    ``by_clip=False``: the load alone says which (the clip only gives the confidence), and
+    nothing tells before the crane's first primitive."""
     if (
-        classified is not None
+        by_clip
+        and classified is not None
         and classified.activity in EMITTED
         and classified.confidence >= SURE_HANDLING
     ):
         return classified
-    if holding is None and classified is None:
+    if holding is None and (classified is None or not by_clip):
         return None
     if holding is None:
         assert classified is not None
@@ -634,11 +638,11 @@ class SitePipeline:
         return self._emit(proposal, decision, cameras, now, began, clip_s, classification_s, False)
 
     def _decide(
-        self, proposal: Proposal, reached_in: bool
+        self, proposal: Proposal, reached_in: bool, *, by_clip: bool = True
     ) -> tuple[ActivityDecision | None, tuple[str, ...], float, float]:
-        """The proposal's clips classified, and the reach-in rule applied if it reached in: the
-        decision (None if nothing says), the views classified, the clip and classification
-        seconds."""
+        """The proposal's clips classified, and the reach-in rule applied if it reached in
+        (``reach_in_decision``, ``by_clip``): the decision (None if nothing says), the views
+        classified, the clip and classification seconds."""
         outcome = self._classify(proposal)
         classified: ActivityDecision | None = None
         cameras: tuple[str, ...] = ()
@@ -648,7 +652,7 @@ class SitePipeline:
             self._notify(proposal, classified, cameras)
         if not reached_in:
             return classified, cameras, clip_s, classification_s
-        decision = reach_in_decision(self._holding.get(proposal.crane), classified)
+        decision = reach_in_decision(self._holding.get(proposal.crane), classified, by_clip=by_clip)
         return decision, cameras, clip_s, classification_s
 
     def _stream(self, crane: str, now: datetime, began: float) -> Decision | None:
@@ -663,12 +667,15 @@ class SitePipeline:
         if state.emitted:
             return None
         if not state.reach_in_checked and self._reached_in(run):
-            # Back in sight after reaching in: the rule's answer needs nothing more from the
-            # stand, and waiting for the crane to drive off only delays it.
+            # Back in sight after reaching in: the load's answer needs nothing more from the
+            # stand, and waiting for the crane to drive off only delays it. The clip so far
+            # shows the crane going in, not coming out with or without the piece: on the
+            # validation day (paper, seed 1003) it was sure of the wrong handling at a furnace
+            # grasp, whose whole clip was sure of the right one. So it does not decide here.
             state.reach_in_checked = True
-            decision, cameras, clip_s, classification_s = self._decide(run, True)
+            decision, cameras, clip_s, classification_s = self._decide(run, True, by_clip=False)
             if decision is None:
-                return None  # the stand's close decides, with the clips it has by then
+                return None  # no load yet: the stand's close decides, with its whole clip
             state.emitted = True
             self.counts.reached_in += 1
             self.counts.streamed += 1

@@ -713,6 +713,17 @@ def test_reach_in_decision_follows_the_load_and_else_the_likelier_handling(
     assert (unclassified.activity, unclassified.views) == ("release", ())
 
 
+def test_reach_in_decision_by_the_load_alone_ignores_even_a_sure_clip() -> None:
+    probabilities = {"grasp": 0.95, "release": 0.03, "none": 0.02}
+    sure = ActivityDecision("grasp", 0.95, probabilities, (probabilities,))
+    assert reach_in_decision(True, sure) == sure
+    by_load = reach_in_decision(True, sure, by_clip=False)
+    assert by_load is not None
+    assert by_load.activity == "release"
+    assert by_load.confidence == pytest.approx(0.98)
+    assert reach_in_decision(None, sure, by_clip=False) is None  # no load, nothing tells
+
+
 def test_the_observer_is_told_of_every_classification_none_included() -> None:
     told: list[tuple[str, str, tuple[str, ...]]] = []
     classifier = FakeClassifier("none", 0.99)
@@ -775,44 +786,54 @@ def test_streaming_that_is_never_confident_leaves_the_decision_to_the_closed_sto
     assert len(classifier.calls) == 8
 
 
-def test_streaming_decides_a_reach_in_when_the_crane_comes_back_not_when_it_drives_off() -> None:
-    # Before furnace-3 from 18 s to 57 s, hidden from 25 s to 49 s; every clip says none.
-    script = route([(range(18, 58), BEFORE_FURNACE_3)], 62, range(25, 50))
+REACH_IN_STREAMING = StreamingSettings(min_fixes=100)
+"""Streaming whose checks of open stands never start (no stand here has 100 fixes): only the
+reach-in rule streams."""
+
+
+def test_streaming_decides_a_reach_in_by_the_load_when_the_crane_comes_back() -> None:
+    # A grasp in the yard, then before furnace-3 from 18 s to 57 s, hidden from 25 s to 49 s.
+    # The clip so far is sure of a grasp: it saw the crane go in, not come out.
+    sure_grasp = (0.95, 0.03, 0.02)
+    classifier = ScriptedClassifier(script=[GRASPED, sure_grasp])
+    script = grasp_then_reach_in(range(25, 50))
     pipeline, sink, _, decided = run(
-        script, FakeClassifier("none", 0.9), streaming=STREAMING, site=REACH_IN
+        script, classifier, streaming=REACH_IN_STREAMING, site=REACH_IN
     )
-    [(fact, decision)] = sink.facts
+    _, (release, decision) = sink.facts
+    assert isinstance(release, ActivityObserved)
+    assert release.activity == "release"  # loaded: the load decides, not the clip
+    assert release.confidence == pytest.approx(0.95 + 0.03)  # the clip's handling
+    assert release.time == at(37)  # the middle of the hidden stretch, as at the close
     assert decision.streaming
     assert decision.closed_at == at(50)  # its first fix after the hidden stretch
-    assert fact.time == at(37)  # still the middle of the hidden stretch
-    assert decided == [decision]  # and nothing more when the stand closed at 58 s
+    assert decided[-1] == decision  # and nothing more when the stand closed at 58 s
+    assert len(classifier.calls) == 2
     assert pipeline.counts.reached_in == 1
     assert pipeline.counts.streamed == 1
-    # Without streaming, the same stand is decided when the crane drives off.
-    _, plain, _, _ = run(script, FakeClassifier("none", 0.9), site=REACH_IN)
-    [(same, closed)] = plain.facts
+    # Without streaming the same stand is decided when the crane drives off, by its whole
+    # clip, here as sure of a grasp as the partial one.
+    _, plain, _, _ = run(script, ScriptedClassifier(script=[GRASPED, sure_grasp]), site=REACH_IN)
+    _, (closed_fact, closed) = plain.facts
     assert not closed.streaming
     assert closed.closed_at == at(58)
-    assert (same.activity, same.time) == (fact.activity, fact.time)
+    assert isinstance(closed_fact, ActivityObserved)
+    assert closed_fact.activity == "grasp"
 
 
-def test_a_reach_in_with_nothing_to_say_when_the_crane_comes_back_is_decided_at_the_close() -> None:
-    # Seen twice before hiding and once after: three frames, no clip, and no load yet. By the
-    # close the stand has a clip, and the clip makes a release likelier.
-    script = route([(range(18, 58), BEFORE_FURNACE_3)], 62, range(20, 50))
+def test_a_reach_in_before_the_cranes_first_primitive_is_decided_at_the_close() -> None:
+    # No load yet when the crane comes back at 50 s: the stand's close decides, by its whole
+    # clip, which makes a release likelier.
+    script = route([(range(18, 58), BEFORE_FURNACE_3)], 62, range(25, 50))
     unsure = (0.1, 0.2, 0.7)
-    classifier = ScriptedClassifier(script=[unsure] * 10)
-    pipeline, sink, _, _ = run(
-        script,
-        classifier,
-        streaming=StreamingSettings(min_fixes=4, every_fixes=10, threshold=0.9),
-        site=REACH_IN,
-    )
+    classifier = ScriptedClassifier(script=[unsure, unsure])
+    pipeline, sink, _, _ = run(script, classifier, streaming=REACH_IN_STREAMING, site=REACH_IN)
     [(fact, decision)] = sink.facts
     assert not decision.streaming
     assert decision.closed_at == at(58)
     assert isinstance(fact, ActivityObserved)
     assert fact.activity == "release"
+    assert len(classifier.calls) == 2  # when it came back (for nothing), and at the close
     assert pipeline.counts.reached_in == 1
     assert pipeline.counts.streamed == 0
 
