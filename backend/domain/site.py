@@ -85,6 +85,15 @@ class Region(_SiteModel):
             "(a furnace's hearth behind the door line). Unset: half the region's depth."
         ),
     )
+    handling_point: Point2 | None = Field(
+        default=None,
+        description=(
+            "The one spot (x, y) in mm where pieces are set down and picked up in the region, "
+            "if there is one (a forging press's anvil): a handling by a crane reaching in is "
+            "placed there, not where one far view puts the crane's bridge. Unset: at the "
+            "bridge's x (reach_depth_mm)."
+        ),
+    )
 
     @field_validator("polygon")
     @classmethod
@@ -92,6 +101,15 @@ class Region(_SiteModel):
         if abs(polygon_area(polygon)) < 1.0:
             raise ValueError("polygon has no area (vertices collinear or repeated)")
         return polygon
+
+    @model_validator(mode="after")
+    def _handling_point_inside(self) -> Region:
+        point = self.handling_point
+        if point is not None and not self.contains(*point):
+            raise ValueError(
+                f"handling_point ({point[0]:g}, {point[1]:g}) lies outside region {self.name!r}"
+            )
+        return self
 
     @property
     def area_mm2(self) -> float:
@@ -114,8 +132,11 @@ class Region(_SiteModel):
         """Where a crane standing at (``bridge_x``, ``stand_y``) handles inside the region when
         it reaches in with its trolley (along y, across the rails): at its bridge's x, kept
         within the region's width, ``reach_depth_mm`` past the region's edge on the crane's
-        side (within the region), or half way through its depth when that is unset. Cameras
-        see only a furnace's door; this is the best guess at where inside the piece lies."""
+        side (within the region), or half way through its depth when that is unset; at the
+        region's ``handling_point`` when it has one. Cameras see only a furnace's door; this
+        is the best guess at where inside the piece lies."""
+        if self.handling_point is not None:
+            return self.handling_point
         xs = [x for x, _ in self.polygon]
         ys = [y for _, y in self.polygon]
         x = min(max(bridge_x, min(xs)), max(xs))

@@ -39,6 +39,8 @@ regions:
   - name: forging
     kind: forging
     polygon: [[58500, 12000], [66500, 12000], [66500, 22300], [58500, 22300]]
+    # the press's anvil, surveyed: where every piece at the press is set down and picked up
+    handling_point: [60000, 17150]
   - name: exit
     kind: exit
     polygon: [[58500, 0], [67000, 0], [67000, 4500], [58500, 4500]]

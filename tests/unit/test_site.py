@@ -263,6 +263,23 @@ def test_a_reach_point_is_half_way_in_without_a_reach_depth_and_never_past_the_f
     assert furnace.reach_point(28_000.0, 24_000.0) == (28_000.0, 20_300.0)
 
 
+def test_a_region_with_a_handling_point_is_handled_there_wherever_the_bridge_stood() -> None:
+    # the paper shop's press: one anvil, surveyed, where one far view puts the crane metres off
+    (press,) = (r for r in default_site().regions if r.name == "forging")
+    assert press.handling_point == (60_000.0, 17_150.0)
+    assert press.reach_point(57_200.0, 15_800.0) == (60_000.0, 17_150.0)
+    assert press.reach_point(63_900.0, 16_400.0) == (60_000.0, 17_150.0)
+
+
+def test_a_handling_point_outside_its_region_is_refused_with_the_region_named() -> None:
+    edited = SMALL_SITE.replace("kind: furnace,", "kind: furnace, handling_point: [5000, 4000],", 1)
+    with pytest.raises(SiteError, match=r"handling_point \(5000, 4000\) lies outside .*furnace-1"):
+        parse_site(edited)
+    inside = SMALL_SITE.replace("kind: furnace,", "kind: furnace, handling_point: [1500, 4000],", 1)
+    (furnace,) = (r for r in parse_site(inside).regions if r.name == "furnace-1")
+    assert furnace.reach_point(2_900.0, 2_000.0) == (1_500.0, 4_000.0)
+
+
 def test_a_share_of_the_hidden_stretch_outside_it_is_refused_with_its_field_named() -> None:
     with pytest.raises(SiteError, match=r"thresholds\.grasp_at"):
         parse_site(SMALL_SITE.replace("delta_mm: 800}", "delta_mm: 800, grasp_at: 1.2}"))
