@@ -125,6 +125,7 @@ last 15 minutes for its clip (a crane parked that long is waiting, not handling)
 RECENT_FACTS = 32
 """Per crane, how many of its latest fact ids are remembered to refuse a repeat."""
 EMITTED = frozenset({"grasp", "release"})
+"""The primitives that become facts; ``none`` changes no state (Table 1) and is not logged."""
 MEASURED_HEIGHTS = 3
 """How many multi-view fixes (the only ones with a measured height) a stand needs for eq. 5's
 t_act. With fewer, the other fixes' heights are the last measured one held, the density's
@@ -138,7 +139,6 @@ the twin's paper days 1001, 1002 and 1003, every stand holding a true handling t
 multi-view fixes and was never hidden had at least 9 such fixes; every stand without one had
 at most 2. On seed 1002 a loaded stop and an idle wait, the gripper at 1.8 m all along, each
 had one fix at 1.44-1.46 m among 20-54, and the classifier called both releases."""
-"""The primitives that become facts; ``none`` changes no state (Table 1) and is not logged."""
 SURE_HANDLING = 0.9
 """At a reach-in, a clip this sure of a grasp or a release decides over the crane's load: the
 load is only the pipeline's own latest primitive, and one false grasp in the yard would turn

@@ -311,7 +311,7 @@ class Thresholds(_SiteModel):
         default=0.5,
         ge=0,
         le=1,
-        description=("The same for a release: the tongs line up and come down before they open."),
+        description="The same for a release: the tongs line up and come down before they open.",
     )
 
     @model_validator(mode="after")
