@@ -11,7 +11,6 @@ from __future__ import annotations
 import hashlib
 import itertools
 import statistics
-import time
 from collections import Counter, defaultdict
 
 import pytest
@@ -69,11 +68,11 @@ def test_a_shorter_run_is_the_beginning_of_a_longer_one(paper: Scenario, site: S
     assert hour.truth.handlings == two_hours.truth.handlings[: len(hour.truth.handlings)]
 
 
-def test_a_two_hour_paper_run_takes_seconds(paper: Scenario, site: Site) -> None:
-    started = time.perf_counter()
+def test_a_two_hour_paper_run_has_a_snapshot_every_second(paper: Scenario, site: Site) -> None:
+    # How fast it runs is for bench/sim.py to print (its "simulate" stage), not for a test to
+    # time: a timed test fails on a machine busy with something else.
     simulation = simulate(paper, site, seed=1, duration_s=7200)
     assert len(simulation.snapshots) == 7200
-    assert time.perf_counter() - started < 10.0
 
 
 @pytest.mark.parametrize("run", ["paper_shift", "demo_day"])
