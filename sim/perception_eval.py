@@ -10,6 +10,8 @@ of the arm tips). It reports what issue 4 asks, per floor model in the site:
   ground truth: the crane is annotated in an ``ok`` frame with both arm tips visible), and over
   those the xy error (median, mean, 95th percentile) and the height error (median), and the
   share of them the localizer reported as a multi-view fix;
+- every position reported ``single_view`` (one role's views; its height held, not measured), and
+  its xy error: what the proposals and the facts placed from one far view stand on;
 - identity errors: observations the localizer assigned to one crane whose detection is, by the
   ground truth (box IoU of at least ``IDENTITY_IOU``), the other crane;
 - throughput: wall seconds of decoding, pose, tracking and localization, and the real-time
@@ -60,6 +62,8 @@ class PerceptionEvaluation:
     multi_view_frames: int = 0
     xy_errors_mm: list[float] = field(default_factory=list)
     z_errors_mm: list[float] = field(default_factory=list)
+    single_view_xy_errors_mm: list[float] = field(default_factory=list)
+    """Every position reported ``single_view``: one role's views, the height held, not measured."""
     identity_errors: int = 0
     observations: int = 0
     decode_seconds: float = 0.0
@@ -80,6 +84,7 @@ class PerceptionEvaluation:
     def to_json(self) -> dict[str, Any]:
         xy = np.asarray(self.xy_errors_mm)
         z = np.asarray(self.z_errors_mm)
+        single = np.asarray(self.single_view_xy_errors_mm)
 
         def stat(values: np.ndarray, fn: Callable[[np.ndarray], float]) -> float | None:
             return round(float(fn(values)), 1) if len(values) else None
@@ -102,6 +107,14 @@ class PerceptionEvaluation:
                 "p95": stat(xy, lambda v: np.percentile(v, 95)),
             },
             "z_error_mm": {"median": stat(z, np.median), "mean": stat(z, np.mean)},
+            "single_view": {
+                "positions": len(single),
+                "xy_error_mm": {
+                    "median": stat(single, np.median),
+                    "mean": stat(single, np.mean),
+                    "p95": stat(single, lambda v: np.percentile(v, 95)),
+                },
+            },
             "identity_errors": self.identity_errors,
             "observations": self.observations,
             "throughput": {
@@ -116,6 +129,7 @@ class PerceptionEvaluation:
     def table(self) -> str:
         j = self.to_json()
         xy, z = j["xy_error_mm"], j["z_error_mm"]
+        single = j["single_view"]["xy_error_mm"]
         t = j["throughput"]
         return "\n".join(
             [
@@ -126,6 +140,8 @@ class PerceptionEvaluation:
                 f"  xy error mm: median {xy['median']} (target < 150), mean {xy['mean']} "
                 f"(target < 250), p95 {xy['p95']}",
                 f"  height error mm: median {z['median']} (target < 300)",
+                f"  single-view positions: {j['single_view']['positions']}, xy error mm: median "
+                f"{single['median']}, mean {single['mean']}, p95 {single['p95']}",
                 f"  identity errors: {self.identity_errors} of {self.observations} "
                 "observations (target: none)",
                 f"  seconds: decode {t['decode_s']}, pose {t['pose_s']}, tracking "
@@ -266,6 +282,11 @@ def _score(
                 if owner is not None and owner != crane:
                     result.identity_errors += 1
     reported = {p.crane: p for p in step.positions}
+    for crane, position in reported.items():
+        point = truth.get((now, crane))
+        if position.quality == "single_view" and point is not None:
+            error = math.hypot(position.x - point[0], position.y - point[1])
+            result.single_view_xy_errors_mm.append(float(error))
     for crane, views in seeing.items():
         if len(views) < 2:
             continue

@@ -6,7 +6,8 @@ The bounds are floors that today's model clears on this day (see ``models/pose.m
 worse model or a broken pipeline fails here. The doors and the localization meet issue 4's
 targets (box and keypoint mAP 0.95; xy median under 150 mm, mean under 250 mm; no identity
 swap): `forgetrace sim localize` on this day prints a median xy of 90 mm and a mean of 131 mm
-for the model of 2026-12-18. The crane boxes do not meet theirs yet.
+for the model of 2026-12-18, and for its 37 single-view positions (one role's views, the height
+held) a median of 44 mm. The crane boxes do not meet theirs yet.
 """
 
 from __future__ import annotations
@@ -59,6 +60,10 @@ def test_cranes_are_placed_within_todays_floor_without_swaps(
     assert xy["median"] < 150
     assert xy["mean"] < 250
     assert z["median"] < 300
+    single = report["single_view"]
+    assert isinstance(single, dict)
+    assert single["positions"] >= 20
+    assert single["xy_error_mm"]["median"] < 300
     assert report["identity_errors"] == 0
     throughput = report["throughput"]
     assert isinstance(throughput, dict)
