@@ -71,7 +71,8 @@ consecutive checks. That proposal is then not classified again when it closes. A
 reach-in rule decides by the crane's load is decided at the crane's first fix after its hidden
 stretch: the load needs no more of the stand, and the crane may stand a while before it drives
 off. There the clip so far gives the fact its confidence but does not decide (it has not seen
-the crane come out); before the crane's first primitive, the stand's close decides.
+the crane come out); before the crane's first primitive, no load is known, so nothing is
+classified then and the stand's close decides.
 
 Latency is kept "as if read at real pace": each emitted fact carries a ``Decision`` whose
 ``decided_at`` is the time of the frame whose step decided it plus the wall seconds that step
@@ -673,9 +674,11 @@ class SitePipeline:
             # validation day (paper, seed 1003) it was sure of the wrong handling at a furnace
             # grasp, whose whole clip was sure of the right one. So it does not decide here.
             state.reach_in_checked = True
+            if self._holding.get(crane) is None:
+                return None  # no load yet: the stand's close decides, with its whole clip
             decision, cameras, clip_s, classification_s = self._decide(run, True, by_clip=False)
             if decision is None:
-                return None  # no load yet: the stand's close decides, with its whole clip
+                return None
             state.emitted = True
             self.counts.reached_in += 1
             self.counts.streamed += 1

@@ -826,14 +826,14 @@ def test_a_reach_in_before_the_cranes_first_primitive_is_decided_at_the_close() 
     # clip, which makes a release likelier.
     script = route([(range(18, 58), BEFORE_FURNACE_3)], 62, range(25, 50))
     unsure = (0.1, 0.2, 0.7)
-    classifier = ScriptedClassifier(script=[unsure, unsure])
+    classifier = ScriptedClassifier(script=[unsure])
     pipeline, sink, _, _ = run(script, classifier, streaming=REACH_IN_STREAMING, site=REACH_IN)
     [(fact, decision)] = sink.facts
     assert not decision.streaming
     assert decision.closed_at == at(58)
     assert isinstance(fact, ActivityObserved)
     assert fact.activity == "release"
-    assert len(classifier.calls) == 2  # when it came back (for nothing), and at the close
+    assert len(classifier.calls) == 1  # at the close: coming back, without a load, told nothing
     assert pipeline.counts.reached_in == 1
     assert pipeline.counts.streamed == 0
 
