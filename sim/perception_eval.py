@@ -89,6 +89,13 @@ class PerceptionEvaluation:
         def stat(values: np.ndarray, fn: Callable[[np.ndarray], float]) -> float | None:
             return round(float(fn(values)), 1) if len(values) else None
 
+        def spread(values: np.ndarray) -> dict[str, float | None]:
+            return {
+                "median": stat(values, np.median),
+                "mean": stat(values, np.mean),
+                "p95": stat(values, lambda v: np.percentile(v, 95)),
+            }
+
         return {
             "run": self.run,
             "model": self.model,
@@ -101,20 +108,9 @@ class PerceptionEvaluation:
                 if self.both_roles_frames
                 else None
             ),
-            "xy_error_mm": {
-                "median": stat(xy, np.median),
-                "mean": stat(xy, np.mean),
-                "p95": stat(xy, lambda v: np.percentile(v, 95)),
-            },
+            "xy_error_mm": spread(xy),
             "z_error_mm": {"median": stat(z, np.median), "mean": stat(z, np.mean)},
-            "single_view": {
-                "positions": len(single),
-                "xy_error_mm": {
-                    "median": stat(single, np.median),
-                    "mean": stat(single, np.mean),
-                    "p95": stat(single, lambda v: np.percentile(v, 95)),
-                },
-            },
+            "single_view": {"positions": len(single), "xy_error_mm": spread(single)},
             "identity_errors": self.identity_errors,
             "observations": self.observations,
             "throughput": {

@@ -677,8 +677,7 @@ class SitePipeline:
             if self._holding.get(crane) is None:
                 return None  # no load yet: the stand's close decides, with its whole clip
             decision, cameras, clip_s, classification_s = self._decide(run, True, by_clip=False)
-            if decision is None:
-                return None
+            assert decision is not None  # the load is known: it decides
             state.emitted = True
             self.counts.reached_in += 1
             self.counts.streamed += 1
