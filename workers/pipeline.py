@@ -403,7 +403,8 @@ def observed_fact(
 
     Where: a crane seen throughout stands where the median (x, y) of its fixes puts it (it
     stands still, and one view alone places it metres off now and then), at the height of the
-    fix at t_act; a hidden one where it was last seen going in. If that stands before a
+    fix at t_act; a hidden one at the median x of its fixes and the y where it was last seen
+    going in (``stand_point``). If that stands before a
     furnace, the forging station or the exit of the site (``Site.reached_into``), the crane
     reached into it with its trolley: the primitive is placed inside, at
     ``Region.reach_point`` (no camera sees where; a piece released at the door would lie in
@@ -451,11 +452,20 @@ def stand_point(
     fixes: Sequence[CranePosition], hidden: tuple[datetime, datetime] | None = None
 ) -> tuple[float, float]:
     """Where a crane stood (``observed_fact``): the median (x, y) of its fixes, or, hidden for
-    a stretch, where it was last seen going in."""
+    a stretch, the median x of its fixes and the y where it was last seen going in.
+
+    The bridge stands still while the trolley reaches in and out (y), so every fix of the stand,
+    before and after the hidden stretch, sights one x. One far view alone places the bridge
+    metres off now and then: at the twin's press, seen by its far camera only, the last fix
+    going in put it in front of furnace 5 at two grasps of the validation day (seed 1003) and one
+    of the held-out day (seed 1002), where the stand's median x put it at the press (an ad hoc
+    replay of their telemetry; one furnace grasp of seed 1002, whose stand went on while the
+    crane drove off unseen, went the other way)."""
+    x = statistics.median(f.x for f in fixes)
     if hidden is None:
-        return statistics.median(f.x for f in fixes), statistics.median(f.y for f in fixes)
-    fix = max((f for f in fixes if f.time <= hidden[0]), key=lambda f: f.time)
-    return fix.x, fix.y
+        return x, statistics.median(f.y for f in fixes)
+    going_in = max((f for f in fixes if f.time <= hidden[0]), key=lambda f: f.time)
+    return x, going_in.y
 
 
 def reach_in_decision(

@@ -305,6 +305,24 @@ def test_a_crane_hidden_before_a_furnace_handled_inside_it_on_the_hearth() -> No
     assert observed_fact(site, CRANE_ID, yard, decision, (at(2), at(40))).y == 8800.0
 
 
+def test_one_far_view_placing_the_bridge_off_as_it_reaches_in_does_not_move_the_handling() -> None:
+    # at the press, seen by one far camera: its last fix going in put the bridge 5 m short, in
+    # front of furnace 5 (x 46.1-57.2 m); the stand's other fixes, before and after, do not
+    site = default_site()
+    seen = [(0, 59800.0, 15800.0), (1, 60200.0, 16300.0), (2, 54900.0, 16800.0)]
+    seen += [(40, 59700.0, 16600.0), (41, 60300.0, 16000.0)]
+    fixes = [
+        CranePosition(time=at(k), crane=CRANE_ID, x=x, y=y, z=1800.0, quality="single_view")
+        for k, x, y in seen
+    ]
+    fused = {"grasp": 0.9, "release": 0.05, "none": 0.05}
+    decision = ActivityDecision("grasp", 0.9, fused, (fused,))
+    fact = observed_fact(site, CRANE_ID, fixes, decision, (at(2), at(40)))
+    forging = next(r for r in site.regions if r.name == "forging")
+    assert forging.handling_point is not None
+    assert (fact.x, fact.y) == tuple(forging.handling_point)  # the anvil, not furnace 5's hearth
+
+
 def test_the_same_input_gives_the_same_facts_with_the_same_ids() -> None:
     first = [f.to_json() for f, _ in run(stop_and_go())[1].facts]
     second = [f.to_json() for f, _ in run(stop_and_go())[1].facts]
