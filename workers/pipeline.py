@@ -61,7 +61,10 @@ stands there were hidden at most 16 s, but for a crane parked at the press out o
 camera's sight for 94 s, and one whose stand took another crane's sightings for 48 s (the
 classifier called that one a release, too). The crane's load is the pipeline's own latest
 primitive: a wrong one makes the next reach-in wrong too, until a sure clip decides otherwise;
-an operator's correction in the store does not reach it.
+an operator's correction in the store does not reach it. Where such a stand stood, when one far
+camera placed it before a region that another camera frames and that camera never saw it, is
+the nearest other region's front within ``thresholds.reach_in_slide_mm`` whose framing cameras
+all saw it (``stand_place``).
 
 Streaming recognition (issue 5 item 1; off unless ``StreamingSettings`` are given): while a
 crane's proposal is open and has at least ``min_fixes`` fixes, its interval so far is classified
@@ -103,7 +106,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from backend.domain.events import ActivityObserved, CranePosition, keyed_event_id
-from backend.domain.site import Site
+from backend.domain.site import Region, Site
 from workers.activity import ActivityDecision, representative_time
 from workers.clips import (
     CLIP_FRAMES,
@@ -140,6 +143,10 @@ the twin's paper days 1001, 1002 and 1003, every stand holding a true handling t
 multi-view fixes and was never hidden had at least 9 such fixes; every stand without one had
 at most 2. On seed 1002 a loaded stop and an idle wait, the gripper at 1.8 m all along, each
 had one fix at 1.44-1.46 m among 20-54, and the classifier called both releases."""
+FRAMED_MARGIN_PX = 16.0
+"""How far inside a camera's frame a crane's point must lie for the camera to be expected to see
+the crane there (``stand_place``): nearer an edge, the crane's box is cut and the pose model may
+miss it."""
 SURE_HANDLING = 0.9
 """At a reach-in, a clip this sure of a grasp or a release decides over the crane's load: the
 load is only the pipeline's own latest primitive, and one false grasp in the yard would turn
@@ -404,7 +411,8 @@ def observed_fact(
     Where: a crane seen throughout stands where the median (x, y) of its fixes puts it (it
     stands still, and one view alone places it metres off now and then), at the height of the
     fix at t_act; a hidden one at the median x of its fixes and the y where it was last seen
-    going in (``stand_point``). If that stands before a
+    going in (``stand_point``), moved to another region's front where the cameras that saw it
+    say it stood there (``stand_place``). If that stands before a
     furnace, the forging station or the exit of the site (``Site.reached_into``), the crane
     reached into it with its trolley: the primitive is placed inside, at
     ``Region.reach_point`` (no camera sees where; a piece released at the door would lie in
@@ -417,7 +425,7 @@ def observed_fact(
     if hidden is not None:
         vanished, reappeared = hidden
         t_act = _to_millisecond(vanished + (reappeared - vanished) * share)
-        fix = max((f for f in fixes if f.time <= vanished), key=lambda f: f.time)
+        fix = _going_in(fixes, hidden)
     else:
         if sum(1 for f in fixes if f.quality == "multi_view") < MEASURED_HEIGHTS:
             # eq. 5 looks for the gripper's lowest dwell, and no height of it was measured
@@ -426,7 +434,7 @@ def observed_fact(
         else:
             t_act = representative_time(fixes)
         fix = min(fixes, key=lambda f: abs((f.time - t_act).total_seconds()))
-    x, y = stand_point(fixes, hidden)
+    x, y = stand_place(site, fixes, hidden)
     region = site.reached_into(x, y)
     if region is not None:
         x, y = region.reach_point(x, y)
@@ -464,8 +472,62 @@ def stand_point(
     x = statistics.median(f.x for f in fixes)
     if hidden is None:
         return x, statistics.median(f.y for f in fixes)
-    going_in = max((f for f in fixes if f.time <= hidden[0]), key=lambda f: f.time)
-    return x, going_in.y
+    return x, _going_in(fixes, hidden).y
+
+
+def stand_place(
+    site: Site, fixes: Sequence[CranePosition], hidden: tuple[datetime, datetime] | None
+) -> tuple[float, float]:
+    """Where a crane stood at its stop (``observed_fact``): ``stand_point``, or, hidden before a
+    region it reaches into and with ``thresholds.reach_in_slide_mm`` set, in front of the
+    nearest other such region along the rails, within that distance, when the cameras that
+    saw it there would be the ones that did and where ``stand_point`` puts it they would not.
+
+    A camera whose frame holds a place (``Site.cameras_framing``, at least ``FRAMED_MARGIN_PX``
+    inside) and never saw the crane in a stand of many seconds says it stood elsewhere. The
+    twin's press is framed by its far camera c1 only, 60 m off, where a pixel is 0.7 m of
+    floor; c1's fixes of the reach-ins there lay 3-6 m short, in front of furnace 5, which c2
+    frames too, 10-20 m off. The true furnace-5 stands of the validation days (paper, seeds
+    1001, 1003 and 1004) were all seen by c2 or c3; on seed 1003, 5 of the 9 press stands seen
+    by c1 alone were placed in furnace 5 (an ad hoc replay of the days' telemetry)."""
+    x, y = stand_point(fixes, hidden)
+    slide = site.thresholds.reach_in_slide_mm
+    here = site.reached_into(x, y) if hidden is not None else None
+    saw = frozenset(camera for f in fixes for camera in f.cameras or ())
+    if slide is None or here is None or hidden is None or not saw:
+        return x, y
+    z = _going_in(fixes, hidden).z
+
+    def unexplained(at_x: float) -> bool:
+        framing = site.cameras_framing(at_x, y, z, FRAMED_MARGIN_PX)
+        return framing is not None and not framing <= saw
+
+    if not unexplained(_in_front(here, x)):
+        return x, y
+    found: tuple[float, float] | None = None
+    for region in site.regions:
+        if region.kind == "yard" or region.name == here.name:
+            continue
+        front = _in_front(region, x)
+        distance = abs(front - x)
+        reached = site.reached_into(front, y)
+        if distance > slide or reached is None or reached.name != region.name:
+            continue
+        if not unexplained(front) and (found is None or distance < found[0]):
+            found = (distance, front)
+    return (found[1], y) if found is not None else (x, y)
+
+
+def _in_front(region: Region, x: float) -> float:
+    """The bridge's x nearest to ``x`` from which a crane reaches into ``region`` (its span in
+    x): a stand past a furnace's end handles at its end."""
+    xs = [corner[0] for corner in region.polygon]
+    return min(max(x, min(xs)), max(xs))
+
+
+def _going_in(fixes: Sequence[CranePosition], hidden: tuple[datetime, datetime]) -> CranePosition:
+    """The crane's last fix before its hidden stretch."""
+    return max((f for f in fixes if f.time <= hidden[0]), key=lambda f: f.time)
 
 
 def reach_in_decision(

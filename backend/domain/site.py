@@ -190,6 +190,21 @@ class Camera(_SiteModel):
     def homography_matrix(self) -> np.ndarray:
         return np.asarray(self.homography, dtype=float)
 
+    def frames(self, x: float, y: float, z: float, margin_px: float = 0.0) -> bool | None:
+        """Whether the point (x, y, z) in mm lies in front of the camera and inside its frame,
+        at least ``margin_px`` from every edge (``projection``). None without a projection:
+        eq. 2 maps pixels to the floor, and says nothing of what a camera cannot see."""
+        if self.projection is None:
+            return None
+        u, v, w = np.asarray(self.projection, dtype=float) @ np.array([x, y, z, 1.0])
+        if w <= 0:
+            return False
+        u, v = u / w, v / w
+        return bool(
+            margin_px <= u <= self.frame_width_px - margin_px
+            and margin_px <= v <= self.frame_height_px - margin_px
+        )
+
 
 class Crane(_SiteModel):
     """An overhead crane: a bridge along x, a trolley along y, a hoist in z, tongs."""
@@ -294,6 +309,19 @@ class Thresholds(_SiteModel):
         ),
     )
 
+    reach_in_slide_mm: float | None = Field(
+        default=None,
+        gt=0,
+        le=20000,
+        description=(
+            "How far along the rails a reach-in's bridge may be moved from where its fixes put "
+            "it, nearest place first, to where every camera that would frame the crane standing "
+            "there saw it during the stand: one far camera alone places a bridge metres off, "
+            "and a camera that frames a place and never saw the crane says it stood elsewhere "
+            "(workers/pipeline.py). Needs every camera's projection. Unset: not moved."
+        ),
+    )
+
     grasp_at: float = Field(
         default=0.5,
         ge=0,
@@ -319,6 +347,8 @@ class Thresholds(_SiteModel):
         low, high = self.reach_in_min_s, self.reach_in_max_s
         if high is not None and low is None:
             raise ValueError("thresholds.reach_in_max_s needs reach_in_min_s")
+        if self.reach_in_slide_mm is not None and low is None:
+            raise ValueError("thresholds.reach_in_slide_mm needs reach_in_min_s")
         if low is not None and high is not None and high < low:
             raise ValueError(
                 f"thresholds.reach_in_max_s ({high:g} s) is shorter than reach_in_min_s ({low:g} s)"
@@ -446,6 +476,16 @@ class Site(_SiteModel):
         ]
         within = [entry for entry in near if entry[0] <= REACH_MM]
         return min(within, key=lambda entry: entry[:2])[2] if within else None
+
+    def cameras_framing(
+        self, x: float, y: float, z: float, margin_px: float = 0.0
+    ) -> frozenset[str] | None:
+        """The ids of the cameras whose frame holds (x, y, z) (``Camera.frames``); None unless
+        every camera has a projection."""
+        framing = {camera.id: camera.frames(x, y, z, margin_px) for camera in self.cameras}
+        if any(frames is None for frames in framing.values()):
+            return None
+        return frozenset(camera for camera, frames in framing.items() if frames)
 
     def region_at(self, x: float, y: float) -> Region | None:
         """The smallest region containing (x, y), so a furnace inside the yard wins over it."""

@@ -55,6 +55,7 @@ SITE = _PAPER_SHOP.model_copy(
                 "min_handling_s": 0,
                 "reach_in_min_s": None,
                 "reach_in_max_s": None,
+                "reach_in_slide_mm": None,
                 "grasp_at": 0.5,
                 "release_at": 0.5,
             }
@@ -321,6 +322,71 @@ def test_one_far_view_placing_the_bridge_off_as_it_reaches_in_does_not_move_the_
     forging = next(r for r in site.regions if r.name == "forging")
     assert forging.handling_point is not None
     assert (fact.x, fact.y) == tuple(forging.handling_point)  # the anvil, not furnace 5's hearth
+
+
+def press_reach_in(cameras: tuple[str, ...]) -> list[CranePosition]:
+    """A reach-in at the press seen by ``cameras``, whose fixes all put the bridge 4-5 m short,
+    in front of furnace 5 (x 46.1-57.2 m), as the far camera c1 alone did on the twin."""
+    seen = [(0, 55_400.0, 15_800.0), (1, 55_100.0, 16_300.0), (2, 55_300.0, 16_600.0)]
+    seen += [(40, 55_600.0, 16_300.0), (41, 55_200.0, 15_900.0)]
+    return [
+        CranePosition(
+            time=at(k), crane=CRANE_ID, x=x, y=y, z=1800.0, quality="single_view", cameras=cameras
+        )
+        for k, x, y in seen
+    ]
+
+
+def grasp_placed(site: Site, fixes: list[CranePosition]) -> tuple[float, float]:
+    """Where a grasp at a stand of ``fixes`` hidden from 2 to 40 s is placed."""
+    fused = {"grasp": 0.9, "release": 0.05, "none": 0.05}
+    fact = observed_fact(
+        site, CRANE_ID, fixes, ActivityDecision("grasp", 0.9, fused, (fused,)), (at(2), at(40))
+    )
+    return fact.x, fact.y
+
+
+PAPER_SHOP_ANVIL = next(r for r in _PAPER_SHOP.regions if r.name == "forging").handling_point
+
+
+def test_a_reach_in_that_a_camera_framing_its_place_never_saw_is_handled_where_all_did() -> None:
+    site = default_site()
+    assert site.thresholds.reach_in_slide_mm == 5000.0
+    # c2 frames the front of furnace 5 where the fixes put the crane, and the press only c1
+    assert site.cameras_framing(55_300.0, 16_600.0, 1800.0, 16.0) == frozenset({"c1", "c2"})
+    assert site.cameras_framing(58_500.0, 16_600.0, 1800.0, 16.0) == frozenset({"c1"})
+    assert grasp_placed(site, press_reach_in(("c1",))) == PAPER_SHOP_ANVIL
+
+
+def test_a_reach_in_every_framing_camera_saw_stays_where_its_fixes_put_it() -> None:
+    site = default_site()
+    x, y = grasp_placed(site, press_reach_in(("c1", "c2")))
+    region = site.region_at(x, y)
+    assert region is not None
+    assert region.name == "furnace-5"
+    assert x == 55_300.0  # the median of its fixes
+
+
+def test_without_a_slide_or_beyond_it_a_reach_in_stays_where_its_fixes_put_it() -> None:
+    site = default_site()
+    unset = site.model_copy(
+        update={"thresholds": site.thresholds.model_copy(update={"reach_in_slide_mm": None})}
+    )
+    assert grasp_placed(unset, press_reach_in(("c1",)))[0] == 55_300.0
+    short = site.model_copy(
+        update={"thresholds": site.thresholds.model_copy(update={"reach_in_slide_mm": 3000.0})}
+    )
+    assert grasp_placed(short, press_reach_in(("c1",)))[0] == 55_300.0  # 3.2 m to go
+
+
+def test_a_reach_in_no_nearby_region_explains_better_stays_where_its_fixes_put_it() -> None:
+    # before furnace 4 (x 34.7-45.8 m), seen by the transverse c3 alone though c1 and c2 frame it
+    # too: furnace 3 and furnace 5 are framed by them as well, so nothing is gained by moving
+    site = default_site()
+    fixes = [f.model_copy(update={"x": f.x - 13_300.0}) for f in press_reach_in(("c3",))]
+    assert site.cameras_framing(42_000.0, 16_600.0, 1800.0, 16.0) == frozenset({"c1", "c2", "c3"})
+    x, _ = grasp_placed(site, fixes)
+    assert x == 42_000.0
 
 
 def test_the_same_input_gives_the_same_facts_with_the_same_ids() -> None:

@@ -285,6 +285,32 @@ def test_a_share_of_the_hidden_stretch_outside_it_is_refused_with_its_field_name
         parse_site(SMALL_SITE.replace("delta_mm: 800}", "delta_mm: 800, grasp_at: 1.2}"))
 
 
+def test_a_camera_frames_what_lies_before_it_inside_its_frame_and_nothing_behind_it() -> None:
+    c1 = default_site().camera("c1")  # at x 0.5 m, 12 m up, looking along the yard
+    assert c1.frames(30_000.0, 11_400.0, 1_800.0) is True
+    assert c1.frames(-5_000.0, 11_400.0, 1_800.0) is False  # behind it
+    assert c1.frames(2_000.0, 11_400.0, 0.0) is False  # below its frame, at its feet
+    assert c1.frames(60_000.0, 11_400.0, 1_800.0) is True  # at the press, 60 m off
+    # 9.5 m along, the point is 13 px above the frame's bottom edge (row 467 of 480): framed,
+    # but not at least 16 px inside
+    assert c1.frames(9_500.0, 11_400.0, 1_800.0) is True
+    assert c1.frames(9_500.0, 11_400.0, 1_800.0, margin_px=16.0) is False
+
+
+def test_the_cameras_framing_a_point_are_named_and_without_projections_nothing_is_said() -> None:
+    site = default_site()
+    assert site.cameras_framing(60_000.0, 16_500.0, 1_800.0) == frozenset({"c1"})  # the press
+    assert site.cameras_framing(50_000.0, 16_500.0, 1_800.0) == frozenset({"c1", "c2", "c3"})
+    small = parse_site(SMALL_SITE)  # eq. 2 only: no camera says what it frames
+    assert small.camera("c1").frames(1_000.0, 1_000.0, 0.0) is None
+    assert small.cameras_framing(1_000.0, 1_000.0, 0.0) is None
+
+
+def test_a_reach_in_slide_without_the_reach_in_rule_is_refused() -> None:
+    with pytest.raises(SiteError, match="reach_in_slide_mm needs reach_in_min_s"):
+        parse_site(SMALL_SITE.replace("delta_mm: 800}", "delta_mm: 800, reach_in_slide_mm: 5000}"))
+
+
 def test_a_region_refuses_a_reach_depth_that_is_not_positive() -> None:
     with pytest.raises(SiteError, match="reach_depth_mm"):
         parse_site(SMALL_SITE.replace("kind: furnace,", "kind: furnace, reach_depth_mm: 0,", 1))
@@ -442,6 +468,7 @@ def test_camera_source_is_redacted_in_the_public_view() -> None:
         "min_handling_s": 8.0,
         "reach_in_min_s": None,
         "reach_in_max_s": None,
+        "reach_in_slide_mm": None,
         "grasp_at": 0.5,
         "release_at": 0.5,
     }
