@@ -478,10 +478,11 @@ def stand_point(
 def stand_place(
     site: Site, fixes: Sequence[CranePosition], hidden: tuple[datetime, datetime] | None
 ) -> tuple[float, float]:
-    """Where a crane stood at its stop (``observed_fact``): ``stand_point``, or, hidden before a
-    region it reaches into and with ``thresholds.reach_in_slide_mm`` set, in front of the
-    nearest other such region along the rails, within that distance, when the cameras that
-    saw it there would be the ones that did and where ``stand_point`` puts it they would not.
+    """Where a crane stood at its stop (``observed_fact``): ``stand_point``, but for a hidden
+    stand before a region it reaches into, with ``thresholds.reach_in_slide_mm`` set. If a
+    camera frames the crane in front of that region and never saw it, the stand moves along
+    the rails to the nearest other such region's front, within that distance, that every
+    camera framing it there did see; if there is none, it stays.
 
     A camera whose frame holds a place (``Site.cameras_framing``, at least ``FRAMED_MARGIN_PX``
     inside) and never saw the crane in a stand of many seconds says it stood elsewhere. The
