@@ -148,8 +148,9 @@ thresholds:
   reach_in_min_s: 18
   reach_in_max_s: 80
   # One far camera alone frames the press: its fixes there fall metres short, before furnace 5,
-  # which c2 frames too. A reach-in stand no framing camera missed is slid up to 5 m along the
-  # rails to the nearest other region's front where none did (workers/pipeline.py stand_place).
+  # which c2 frames too. A reach-in stand that a camera framing its place never saw is slid up
+  # to 5 m along the rails, to the nearest other region's front whose framing cameras all saw it
+  # (workers/pipeline.py stand_place).
   reach_in_slide_mm: 5000
   # A handling no two views measured the gripper of happens late in the crane's hidden stretch
   # (or its stand): on the twin's validation days (paper, seeds 1001 and 1003) the median grasp
