@@ -106,7 +106,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from backend.domain.events import ActivityObserved, CranePosition, keyed_event_id
-from backend.domain.site import Region, Site
+from backend.domain.site import Site
 from workers.activity import ActivityDecision, representative_time
 from workers.clips import (
     CLIP_FRAMES,
@@ -493,9 +493,11 @@ def stand_place(
     by c1 alone were placed in furnace 5 (an ad hoc replay of the days' telemetry)."""
     x, y = stand_point(fixes, hidden)
     slide = site.thresholds.reach_in_slide_mm
-    here = site.reached_into(x, y) if hidden is not None else None
+    if hidden is None or slide is None:
+        return x, y
+    here = site.reached_into(x, y)
     saw = frozenset(camera for f in fixes for camera in f.cameras or ())
-    if slide is None or here is None or hidden is None or not saw:
+    if here is None or not saw:
         return x, y
     z = _going_in(fixes, hidden).z
 
@@ -503,13 +505,13 @@ def stand_place(
         framing = site.cameras_framing(at_x, y, z, FRAMED_MARGIN_PX)
         return framing is not None and not framing <= saw
 
-    if not unexplained(_in_front(here, x)):
+    if not unexplained(here.front_x(x)):
         return x, y
     found: tuple[float, float] | None = None
     for region in site.regions:
         if region.kind == "yard" or region.name == here.name:
             continue
-        front = _in_front(region, x)
+        front = region.front_x(x)
         distance = abs(front - x)
         reached = site.reached_into(front, y)
         if distance > slide or reached is None or reached.name != region.name:
@@ -517,13 +519,6 @@ def stand_place(
         if not unexplained(front) and (found is None or distance < found[0]):
             found = (distance, front)
     return (found[1], y) if found is not None else (x, y)
-
-
-def _in_front(region: Region, x: float) -> float:
-    """The bridge's x nearest to ``x`` from which a crane reaches into ``region`` (its span in
-    x): a stand past a furnace's end handles at its end."""
-    xs = [corner[0] for corner in region.polygon]
-    return min(max(x, min(xs)), max(xs))
 
 
 def _going_in(fixes: Sequence[CranePosition], hidden: tuple[datetime, datetime]) -> CranePosition:

@@ -128,6 +128,12 @@ class Region(_SiteModel):
             for a, b in zip(corners, [*corners[1:], *corners[:1]], strict=True)
         )
 
+    def front_x(self, bridge_x: float) -> float:
+        """The bridge's x nearest to ``bridge_x`` from which a crane reaches into the region
+        (its span in x): a crane standing past a furnace's end handles at that end."""
+        xs = [x for x, _ in self.polygon]
+        return min(max(bridge_x, min(xs)), max(xs))
+
     def reach_point(self, bridge_x: float, stand_y: float) -> tuple[float, float]:
         """Where a crane standing at (``bridge_x``, ``stand_y``) handles inside the region when
         it reaches in with its trolley (along y, across the rails): at its bridge's x, kept
@@ -137,9 +143,8 @@ class Region(_SiteModel):
         is the best guess at where inside the piece lies."""
         if self.handling_point is not None:
             return self.handling_point
-        xs = [x for x, _ in self.polygon]
         ys = [y for _, y in self.polygon]
-        x = min(max(bridge_x, min(xs)), max(xs))
+        x = self.front_x(bridge_x)
         low, high = min(ys), max(ys)
         if self.reach_depth_mm is None:
             return x, (low + high) / 2

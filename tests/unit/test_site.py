@@ -251,6 +251,12 @@ def test_a_reach_point_is_at_the_bridge_on_the_hearth_and_within_the_region() ->
     assert furnace.reach_depth_mm == 2_500.0
     assert furnace.reach_point(28_000.0, 15_800.0) == (28_000.0, 19_500.0)
     assert furnace.reach_point(35_000.0, 15_800.0) == (34_400.0, 19_500.0)
+    # the bridge's x it reaches in from: its own within the span, else the nearer end
+    assert [furnace.front_x(x) for x in (20_000.0, 28_000.0, 35_000.0)] == [
+        23_300.0,
+        28_000.0,
+        34_400.0,
+    ]
 
 
 def test_a_reach_point_is_half_way_in_without_a_reach_depth_and_never_past_the_far_edge() -> None:
