@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import re
 import sys
 from collections.abc import Callable
@@ -437,6 +438,12 @@ def run_evaluate(args: argparse.Namespace) -> int:
             )
         except ValueError as exc:
             return fail(f"--stream-*: {exc}")
+    # refused now, not after the hours a 2-hour day's pipeline takes
+    problem = _output_problem("--out", args.out, folder=False) or _output_problem(
+        "--trace", args.trace, folder=True
+    )
+    if problem is not None:
+        return fail(problem)
     try:
         result = evaluate_run(
             args.run,
@@ -463,6 +470,23 @@ def run_evaluate(args: argparse.Namespace) -> int:
             return fail(f"--trace {args.trace}: cannot write: {exc.strerror or exc}")
     print(json.dumps(result.to_json()) if args.json else result.table())
     return EXIT_OK
+
+
+def _output_problem(option: str, path: Path | None, *, folder: bool) -> str | None:
+    """Why ``path`` (a file, or a folder if ``folder``) cannot be written, or None. Missing
+    folders above it are made when it is written."""
+    if path is None:
+        return None
+    if path.exists() and path.is_dir() != folder:
+        return f"{option} {path}: " + ("not a folder" if folder else "is a folder, not a file")
+    above = path.parent
+    while not above.exists():
+        above = above.parent
+    if not above.is_dir():
+        return f"{option} {path}: cannot write: {above} is not a folder"
+    if not os.access(above, os.W_OK):
+        return f"{option} {path}: cannot write in {above}"
+    return None
 
 
 def _step_printer() -> Callable[[int, float], None]:

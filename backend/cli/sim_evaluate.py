@@ -320,6 +320,7 @@ class RunEvaluation:
         return "\n".join(lines)
 
     def write_facts(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
         with path.open("w", encoding="utf-8") as out:
             for fact in self.facts:
                 out.write(fact.to_json_line() + "\n")

@@ -53,10 +53,11 @@ def evaluate_json(argv: list[str], capsys: pytest.CaptureFixture[str]) -> dict[s
 def closing(
     run_dir: Path, grasping_model: Path, tmp_path_factory: pytest.TempPathFactory
 ) -> tuple[dict[str, Any], Path]:
-    out = tmp_path_factory.mktemp("out") / "facts.jsonl"
+    # the facts go into the trace's folder, which neither option's folder exists yet
+    out = tmp_path_factory.mktemp("out") / "trace" / "facts.jsonl"
     argv = ["sim", "evaluate", str(run_dir), "--model", str(POSE_MODEL)]
     argv += ["--activity-model", str(grasping_model), "--json", "--quiet", "--out", str(out)]
-    argv += ["--trace", str(out.parent / "trace")]
+    argv += ["--trace", str(out.parent)]
     printed = io.StringIO()
     with contextlib.redirect_stdout(printed):
         assert main(argv) == 0
@@ -138,7 +139,7 @@ def test_the_trace_holds_every_position_and_every_classification(
     closing: tuple[dict[str, Any], Path], run_dir: Path
 ) -> None:
     report, out = closing
-    trace = out.parent / "trace"
+    trace = out.parent
     positions = [
         parse_fact(json.loads(line))
         for line in (trace / "telemetry.jsonl").read_text().splitlines()
@@ -252,6 +253,25 @@ def test_missing_inputs_are_refused_naming_the_file(
     (tmp_path / "cameras").mkdir()
     assert main(["sim", "evaluate", str(tmp_path)]) == 2
     assert str(tmp_path / "site.yaml") in capsys.readouterr().err
+
+
+def test_outputs_that_cannot_be_written_are_refused_before_the_run(
+    run_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # each refusal comes at once, naming the option and the path: the run never starts
+    argv = ["sim", "evaluate", str(run_dir), "--model", str(POSE_MODEL), "--quiet"]
+    a_file = tmp_path / "a-file"
+    a_file.write_text("kept\n")
+    refusals = {
+        ("--out", str(tmp_path)): f"--out {tmp_path}: is a folder, not a file",
+        ("--out", str(a_file / "facts.jsonl")): f"{a_file} is not a folder",
+        ("--trace", str(a_file)): f"--trace {a_file}: not a folder",
+        ("--trace", str(a_file / "trace")): f"{a_file} is not a folder",
+    }
+    for option, reason in refusals.items():
+        assert main([*argv, *option]) == 2
+        assert reason in capsys.readouterr().err
+    assert a_file.read_text() == "kept\n"
 
 
 def test_latency_is_split_into_the_wait_for_the_proposal_and_the_processing() -> None:
