@@ -55,7 +55,9 @@ def test_a_drive_goes_rest_to_rest_within_its_limits(
     assert profile.position_mm(total + 1.0) == pytest.approx(end, abs=1e-6)
     # no faster than either limit allows, and exactly the bang-coast-bang time
     assert total >= max(distance / speed, 2 * math.sqrt(distance / accel)) - 1e-9
-    if distance > 0:
+    # sampled by finite differences only where a step's square is a float: a move of 5e-324 mm
+    # (Hypothesis found it) lasts so little that (total / 400) ** 2 is 0
+    if distance > 1e-3:
         h = total / 400
         samples = [profile.position_mm(i * h) for i in range(401)]
         for before, now, after in zip(samples, samples[1:], samples[2:], strict=False):
