@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from datetime import datetime
@@ -421,6 +422,11 @@ class AssociationSettings:
     """How long an unseen crane is still reported (at its last position, 'predicted')."""
     binding_memory_s: float = 30.0
     """How long a track's binding to a crane is remembered after the track was last seen."""
+    drive_window_s: float = 5.0
+    drive_min_mm: float = 2000.0
+    """A crane whose reported x moved at least ``drive_min_mm`` along its rail over its last
+    ``drive_window_s`` of reports was driving that way when last seen: unseen, it may make way
+    for a neighbour in that direction only (``CraneLocalizer._make_way``)."""
     separation_share: float = 0.5
     """Neighbours on a rail are placed at least this share of the site's ``rail_separation_mm``
     apart (the rest is room for one-view noise). Without it the rail order is all that keeps
@@ -509,24 +515,29 @@ class CraneLocalizer:
         + unassigned_cost_mm * its detection score per observation left out
         + rebinding_cost_mm per observation moved off what its track was bound to (a crane
           or none)
+        + motion_cost_mm * how far an unseen crane must have moved to make way
+          / (its last position's noise + typical_speed_mm_s * time since, at most
+             unseen_motion_s)
 
-    subject to: the x order of every rail holds, neighbours at least ``separation_share`` of
-    the site's ``rail_separation_mm`` apart (with unseen cranes at their last reported
-    position); no crane moves further from its last multi-view fix than ``max_speed_mm_s``
-    times the time since then plus ``gate_slack_mm``; no set of views disagrees by more than
-    ``max_residual_mm``. Views of one role only (two longitudinal cameras facing each other,
-    whose rays can almost meet by accident) give no height: each puts the crane where its ray
-    reaches the crane's held height, with a noise from its geometry (``_spreads``), and they
-    count together only if those points agree within ``max_disagreement_sigmas`` of their
-    noises; their place is the noise-weighted mean, so a near view outweighs a far one, and
-    their disagreement costs ``disagreement_cost_mm`` per sigma. (Without pixel noise, or with
-    the paper's model: only if their best fit lies within ``height_tolerance_mm`` of the held
-    height, at ``len(views)`` times its residual.) A per-camera track that
-    swaps objects is thus outvoted by the other views, or by continuity and the rail order when
-    a camera sees a crane alone. When every observation's track is already bound and the bound
-    assignment is feasible and consistent (residuals under ``consistent_residual_mm``), it is
-    kept without the search. The search enumerates (observations per camera + 1) ** cranes
-    choices per camera: fine for the two cranes of a rail, not for ten.
+    subject to: the x order of every rail holds, neighbours at least ``separation_share`` of the
+    site's ``rail_separation_mm`` apart (an unseen crane at its last reported position, or as
+    far from it as ``max_speed_mm_s`` could have taken it since, where a neighbour needs the
+    room: ``_make_way``); no crane moves further from its last multi-view fix than
+    ``max_speed_mm_s`` times the time since then plus ``gate_slack_mm``; no set of views
+    disagrees by more than ``max_residual_mm``. Views of one role only (two longitudinal cameras
+    facing each other, whose rays can almost meet by accident) give no height: each puts the
+    crane where its ray reaches the crane's held height, with a noise from its geometry
+    (``_spreads``), and they count together only if those points agree within
+    ``max_disagreement_sigmas`` of their noises; their place is the noise-weighted mean, so a
+    near view outweighs a far one, and their disagreement costs ``disagreement_cost_mm`` per
+    sigma. (Without pixel noise, or with the paper's model: only if their best fit lies within
+    ``height_tolerance_mm`` of the held height, at ``len(views)`` times its residual.) A
+    per-camera track that swaps objects is thus outvoted by the other views, or by continuity
+    and the rail order when a camera sees a crane alone. When every observation's track is
+    already bound and the bound assignment is feasible and consistent (residuals under
+    ``consistent_residual_mm``), it is kept without the search. The search enumerates
+    (observations per camera + 1) ** cranes choices per camera: fine for the two cranes of a
+    rail, not for ten.
 
     Telemetry, per crane and step (``CranePosition``):
 
@@ -540,8 +551,9 @@ class CraneLocalizer:
       z). ``residual_mm`` is their disagreement when two views
       of one role saw it, else absent. x and y are then only as good as that assumed height, and
       are clamped to the floorplan (at a wrong height a far view can put it outside).
-    - ``predicted``: no camera saw it this step; x, y, z are its last reported position, for
-      up to ``predict_for_s`` after it was last seen; ``cameras`` is empty. Later: nothing.
+    - ``predicted``: no camera saw it this step; x, y, z are its last reported position (x
+      moved on where it made way for a neighbour), for up to ``predict_for_s`` after it was
+      last seen; ``cameras`` is empty. Later: nothing.
     """
 
     site: Site
@@ -578,6 +590,8 @@ class CraneLocalizer:
         self._fixes: dict[str, _Position] = {}
         """Each crane's last multi-view fix: the height held for one view, continuity gates."""
         self._bindings: dict[tuple[str, int], _Binding] = {}
+        self._recent_x: dict[str, deque[tuple[datetime, float]]] = {}
+        """Each crane's reported x over its last ``drive_window_s`` seen (where it drove)."""
         building = float(self.site.floorplan.height_mm)
         self._z_ranges = {
             c.id: (0.0, min(building, c.max_height_mm or building)) for c in self.site.cranes
@@ -614,6 +628,10 @@ class CraneLocalizer:
         for o in observations:
             crane = next((c for c, (group, _) in chosen.items() if o in group), None)
             self._bindings[(o.camera_id, o.track_id)] = _Binding(crane, time)
+        # unseen cranes that made way for this step's placements are where they drove to
+        way = self._make_way(time, {crane: group[1].x_mm for crane, group in chosen.items()})
+        for crane, x in ({} if way is None else way.moved).items():
+            self._state[crane] = replace(self._state[crane], x_mm=x)
         memory = self.settings.binding_memory_s
         self._bindings = {
             key: b for key, b in self._bindings.items() if (time - b.seen).total_seconds() <= memory
@@ -633,6 +651,10 @@ class CraneLocalizer:
                     noise = self.settings.assumed_height_noise_mm or self._floor_length
                 position = _Position(candidate.x_mm, candidate.y_mm, candidate.z_mm, time, noise)
                 self._state[crane] = position
+                recent = self._recent_x.setdefault(crane, deque())
+                recent.append((time, candidate.x_mm))
+                while (time - recent[0][0]).total_seconds() > self.settings.drive_window_s:
+                    recent.popleft()
                 if candidate.quality == "multi_view":
                     self._fixes[crane] = position
                 facts.append(
@@ -686,13 +708,13 @@ class CraneLocalizer:
         kept = self._kept_assignment(observations)
         if kept is not None:
             groups, _ = kept
-            result = self._evaluate(groups, candidate)
+            result = self._evaluate(time, groups, candidate)
             if result is not None and all(
                 c.residual_mm is None or c.residual_mm <= self.settings.consistent_residual_mm
                 for _, c in result.values()
             ):
                 return result, False
-        return self._search(observations, candidate), True
+        return self._search(time, observations, candidate), True
 
     def _kept_assignment(
         self, observations: Sequence[Observation]
@@ -714,6 +736,7 @@ class CraneLocalizer:
 
     def _evaluate(
         self,
+        time: datetime,
         groups: Mapping[str, tuple[Observation, ...]],
         candidate: _CandidateFn,
     ) -> dict[str, tuple[tuple[Observation, ...], _Candidate]] | None:
@@ -725,12 +748,12 @@ class CraneLocalizer:
             if found is None:
                 return None
             result[crane] = (group, found)
-        if not self._order_holds({c: r[1].x_mm for c, r in result.items()}):
+        if self._make_way(time, {c: r[1].x_mm for c, r in result.items()}) is None:
             return None
         return result
 
     def _search(
-        self, observations: Sequence[Observation], candidate: _CandidateFn
+        self, time: datetime, observations: Sequence[Observation], candidate: _CandidateFn
     ) -> dict[str, tuple[tuple[Observation, ...], _Candidate]]:
         """The least-cost feasible assignment (class docstring), by enumeration."""
         cranes = self._cranes
@@ -782,9 +805,10 @@ class CraneLocalizer:
                     cost += settings.rebinding_cost_mm
             if cost >= best_cost:
                 continue
-            if not self._order_holds({c: r[1].x_mm for c, r in result.items()}):
+            way = self._make_way(time, {c: r[1].x_mm for c, r in result.items()})
+            if way is None or cost + way.cost >= best_cost:
                 continue
-            best_cost, best = cost, result
+            best_cost, best = cost + way.cost, result
         return best
 
     def _candidate(
@@ -939,20 +963,84 @@ class CraneLocalizer:
             found.append(math.hypot(pixel_term, height_term))
         return np.array(found)
 
-    def _order_holds(self, placed_x: Mapping[str, float]) -> bool:
-        """Every rail's cranes in their x order, neighbours at least ``_min_gap_mm`` apart
-        (unplaced cranes at their last position)."""
+    def _make_way(self, time: datetime, placed_x: Mapping[str, float]) -> _Way | None:
+        """Whether every rail's cranes can be in their x order, neighbours at least
+        ``_min_gap_mm`` apart, with the cranes placed this step at ``placed_x``; None if not.
+
+        A crane not placed this step is at its last reported position, or, if it was driving
+        when last seen (``_heading``), anywhere further on that it could have driven since,
+        unseen (``max_speed_mm_s`` times the time since, on the floorplan). Where a placed
+        neighbour needs the room, the unseen crane is taken to have moved out of its way, as
+        little as the order needs, at the motion cost of that move.
+
+        Without this, a crane that drove out of sight at speed blocks the rail where it
+        vanished: on the twin's paper-1004 day crane-1 was last seen at x 58 m driving east to
+        park out of sight, and for three minutes every sighting of crane-2 beyond 55 m could
+        only be crane-1's, so crane-2's release at the press became crane-1's (an ad hoc
+        replay of the front end; ``models/pose.md`` has what it changed). Not back the way it
+        came: on the same day a sighting of crane-2 given to crane-1 by mistake then pushed the
+        unseen crane-2 ahead of it, and the mistake, which the rail order had ended, lasted
+        half a minute longer.
+        """
+        settings = self.settings
+        width = self.site.floorplan.width_mm
+        cost = 0.0
+        moved: dict[str, float] = {}
         for order in self._orders:
-            xs = [
-                placed_x[c]
-                if c in placed_x
-                else (self._state[c].x_mm if c in self._state else None)
-                for c in order
-            ]
-            known = [x for x in xs if x is not None]
-            if any(b <= a or b - a < self._min_gap_mm for a, b in itertools.pairwise(known)):
-                return False
-        return True
+            # each crane's room: fixed where placed; an unseen one's reach; none if never seen
+            rooms: list[tuple[str, float, float, float]] = []
+            for crane in order:
+                if crane in placed_x:
+                    rooms.append((crane, placed_x[crane], placed_x[crane], placed_x[crane]))
+                elif crane in self._state:
+                    last = self._state[crane]
+                    reach = settings.max_speed_mm_s * (time - last.time).total_seconds()
+                    heading = self._heading(crane)
+                    low = min(last.x_mm, max(0.0, last.x_mm - reach)) if heading < 0 else last.x_mm
+                    high = (
+                        max(last.x_mm, min(width, last.x_mm + reach)) if heading > 0 else last.x_mm
+                    )
+                    rooms.append((crane, last.x_mm, low, high))
+            gap = self._min_gap_mm
+            # the lowest x each can take with its left neighbours in order, the highest with
+            # its right ones; a crane at x never sits exactly on its neighbour (gap 0)
+            lows = [r[2] for r in rooms]
+            for k in range(1, len(rooms)):
+                lows[k] = max(lows[k], lows[k - 1] + gap)
+            highs = [r[3] for r in rooms]
+            for k in range(len(rooms) - 2, -1, -1):
+                highs[k] = min(highs[k], highs[k + 1] - gap)
+            xs = []
+            for (crane, x, _, _), low, high in zip(rooms, lows, highs, strict=True):
+                if low > high:
+                    return None
+                where = min(max(x, low), high)
+                xs.append(where)
+                if where != x:
+                    last = self._state[crane]
+                    unseen = min((time - last.time).total_seconds(), settings.unseen_motion_s)
+                    scale = last.noise_mm + settings.typical_speed_mm_s * unseen
+                    cost += settings.motion_cost_mm * abs(where - x) / scale
+                    moved[crane] = where
+            if any(b <= a for a, b in itertools.pairwise(xs)):
+                return None
+        return _Way(cost, moved)
+
+    def _heading(self, crane: str) -> int:
+        """+1 or -1 if the crane was driving up or down x when last seen, 0 if standing."""
+        recent = self._recent_x.get(crane)
+        if not recent:
+            return 0
+        moved = recent[-1][1] - recent[0][1]
+        return 0 if abs(moved) < self.settings.drive_min_mm else (1 if moved > 0 else -1)
+
+
+@dataclass(frozen=True)
+class _Way:
+    """What making way on the rails costs, and where it moves the unseen cranes (x, mm)."""
+
+    cost: float
+    moved: Mapping[str, float]
 
 
 class _CandidateFn(Protocol):

@@ -23,6 +23,7 @@ from backend.domain.calibration import (
     normalise_homography,
     normalise_projection,
 )
+from backend.domain.events import CranePosition
 from backend.domain.site import Site
 from sim.camera import PinholeCamera
 from sim.scenario import load_scenario, site_for
@@ -526,6 +527,69 @@ def test_neighbours_on_a_rail_are_never_placed_closer_than_their_bridges_allow()
     apart = CraneLocalizer(SITE, x_order=X_ORDER)  # neighbours at least 3 m apart
     xs = sorted(f.x for f in apart.step(T0, tracks))
     assert len(xs) == 1 or xs[1] - xs[0] >= 3_000.0
+
+
+def drive_out_of_sight(crane_localizer: CraneLocalizer, to_x: float) -> None:
+    """crane-2 stands at x 20 m while crane-1 is seen for five seconds driving up x to
+    ``to_x``, 1 m/s, then vanishes (at T0)."""
+    standing = (20_000.0, 8_000.0, 1_800.0)
+    for second in range(-5, 1):
+        driving = (to_x + 1_000.0 * second, 13_000.0, 1_800.0)
+        tracks = sightings({"a": standing, "b": driving}, ("c1", "c2", "c3"))
+        crane_localizer.step(T0 + timedelta(seconds=second), tracks)
+
+
+def follow(crane_localizer: CraneLocalizer, seconds: int) -> list[CranePosition]:
+    """crane-2 drives on from x 20 m at 1 m/s, seen by c1 and c3: the facts of each second."""
+    facts: list[CranePosition] = []
+    for second in range(1, seconds + 1):
+        followed = (20_000.0 + 1_000.0 * second, 8_000.0, 1_800.0)
+        tracks = sightings({"a": followed}, ("c1", "c3"))
+        step = crane_localizer.step(T0 + timedelta(seconds=second), tracks)
+        facts.extend(f for f in step if f.quality != "predicted")
+    return facts
+
+
+def test_a_crane_that_drove_out_of_sight_makes_way_for_its_neighbour() -> None:
+    # crane-1 vanished at x 30 m, driving on out of sight; crane-2 follows, seen all the way,
+    # past where crane-1 would block it. Unseen, crane-1 may have driven on: it makes way, and
+    # crane-2's sightings stay crane-2's instead of becoming crane-1's for being near where
+    # crane-1 was last seen.
+    crane_localizer = localizer()
+    drive_out_of_sight(crane_localizer, to_x=30_000.0)
+    facts = follow(crane_localizer, seconds=9)
+    assert [(f.crane, round(f.x, -2)) for f in facts] == [
+        ("crane-2", 20_000.0 + 1_000.0 * second) for second in range(1, 10)
+    ]
+    # crane-1 reappears ahead of crane-2, where it drove to: both keep their names
+    back = (40_000.0, 13_000.0, 1_800.0)
+    tracks = sightings({"a": (29_000.0, 8_000.0, 1_800.0), "b": back}, ("c1", "c3"))
+    placed = {f.crane: f.x for f in crane_localizer.step(T0 + timedelta(seconds=10), tracks)}
+    assert placed == pytest.approx({"crane-2": 29_000.0, "crane-1": back[0]}, abs=100.0)
+
+
+def test_a_crane_standing_when_last_seen_makes_no_way() -> None:
+    # crane-1 was seen standing at x 30 m, then not at all: it is still there for the rail
+    # order, and crane-2's sightings within the bridges' gap of it are not crane-2's
+    crane_localizer = localizer()
+    standing, parked = (20_000.0, 8_000.0, 1_800.0), (30_000.0, 13_000.0, 1_800.0)
+    for second in range(-5, 1):
+        tracks = sightings({"a": standing, "b": parked}, ("c1", "c2", "c3"))
+        crane_localizer.step(T0 + timedelta(seconds=second), tracks)
+    assert SITE.rail_separation_mm == 6_000.0  # the bridges at least 3 m apart
+    assert max(f.x for f in follow(crane_localizer, seconds=9) if f.crane == "crane-2") < 27_000.0
+
+
+def test_an_unseen_crane_makes_no_way_beyond_the_end_of_its_rails() -> None:
+    # crane-1 drove out of sight 5 m before the end of the rails; ten minutes later a crane
+    # seen 2 m from the end cannot be crane-2, which would need crane-1 beyond the end
+    width = SITE.floorplan.width_mm
+    crane_localizer = localizer()
+    drive_out_of_sight(crane_localizer, to_x=width - 5_000.0)
+    crowding = (width - 2_000.0, 8_000.0, 1_800.0)
+    later = T0 + timedelta(seconds=600)
+    facts = crane_localizer.step(later, sightings({"a": crowding}, ("c1", "c3")))
+    assert "crane-2" not in {f.crane for f in facts}
 
 
 def test_a_one_view_positions_noise_grows_with_its_distance_from_the_camera() -> None:
