@@ -25,14 +25,14 @@ from __future__ import annotations
 import bisect
 import heapq
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from typing import Any
 
 from backend.domain.events import CranePosition, CraneRecovered, Fact, keyed_event_id
 from backend.domain.fsm import Rejected, ShopState, apply
-from backend.domain.projection import FoldResult, Rejection
+from backend.domain.projection import FoldResult, Rejection, canonical_order
 from backend.domain.site import Site
 from backend.domain.suggestions import Recovery, suggest
 from backend.domain.timestamps import parse_time
@@ -187,8 +187,13 @@ def corrected_fold(
     truth: TrueShop,
     delay_s: float = DEFAULT_DELAY_S,
     telemetry: Sequence[CranePosition] = (),
+    until: datetime | None = None,
+    seen_when_recorded: bool = False,
 ) -> CorrectedFold:
-    """Fold ``facts`` (in canonical order) with the operator's corrections (module docstring).
+    """Fold ``facts`` (in canonical order) with the operator's corrections (module docstring),
+    only those at or before ``until`` if it is given (the shop as it stood then). The operator
+    acts ``delay_s`` after a Fail's instant, or with ``seen_when_recorded`` after its fact was
+    recorded, if later (live, a Fail shows only once its fact is committed).
 
     One correction per Error episode: the Fails a crane keeps raising while it waits for the
     operator derive events but schedule nothing more. A correction is folded after every fact
@@ -215,6 +220,8 @@ def corrected_fold(
     track_times = {crane: [p.time for p in track] for crane, track in tracks.items()}
     while queue:
         instant, _, item = heapq.heappop(queue)
+        if until is not None and instant > until:
+            break
         if isinstance(item, str):
             waiting.discard(item)
             if state.crane(item).status != "Error":
@@ -237,6 +244,34 @@ def corrected_fold(
             crane = event.crane
             if event.type == "Fail" and crane is not None and crane not in waiting:
                 waiting.add(crane)
-                heapq.heappush(queue, (event.time + delay, sequence, crane))
+                shown = event.time
+                if seen_when_recorded and item.recorded is not None:
+                    shown = max(shown, item.recorded)
+                heapq.heappush(queue, (shown + delay, sequence, crane))
                 sequence += 1
     return CorrectedFold(result, corrections, checks)
+
+
+@dataclass
+class OperatedLoads:
+    """What a crane holds in the store that the twin's operator keeps, as the pipeline asks
+    it while it runs (``workers.pipeline.LoadSource``): the MES registrations and the facts the
+    pipeline has emitted so far, folded with the corrections due by then, each ``delay_s``
+    after its Fail's fact was recorded. An operator's correction thus reaches the pipeline's
+    load as it would through the live store."""
+
+    site: Site
+    truth: TrueShop
+    registered: Sequence[Fact]
+    emitted: Callable[[], Sequence[Fact]]
+    """The pipeline's facts so far (the sink's), each ``recorded`` when it was decided."""
+    delay_s: float = DEFAULT_DELAY_S
+
+    def holding(self, crane: str, now: datetime, after: datetime | None = None) -> bool | None:
+        """(``after`` is moot: the pipeline's facts are all here as soon as it emits them.)"""
+        facts = canonical_order([*(f for f in self.registered if f.time <= now), *self.emitted()])
+        fold = corrected_fold(
+            facts, self.site, self.truth, self.delay_s, until=now, seen_when_recorded=True
+        )
+        status = fold.result.state.crane(crane).status
+        return True if status == "Holding" else False if status == "Idle" else None

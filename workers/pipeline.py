@@ -59,9 +59,12 @@ clip was classified (``reach_in_decision``). On the twin's validation days (pape
 and 1003) true handlings kept a crane hidden 20-62 s before a furnace or the press. Other
 stands there were hidden at most 16 s, but for a crane parked at the press out of the far
 camera's sight for 94 s, and one whose stand took another crane's sightings for 48 s (the
-classifier called that one a release, too). The crane's load is the pipeline's own latest
-primitive: a wrong one makes the next reach-in wrong too, until a sure clip decides otherwise;
-an operator's correction in the store does not reach it. Where such a stand stood, when one far
+classifier called that one a release, too). The crane's load is what the event store
+says it holds, when the pipeline is given a view of it (``SitePipeline.loads``): an operator who
+corrects a crane's Error in the browser thereby corrects the load too. Where the store cannot
+tell (the crane in Error, waiting for the operator) or there is no view, the load is the
+pipeline's own latest primitive: a wrong one makes the next reach-in wrong too, until a sure
+clip or an operator decides otherwise. Where such a stand stood, when one far
 camera placed it before a region that another camera frames and that camera never saw it, is
 the nearest other region's front within ``thresholds.reach_in_slide_mm`` whose framing cameras
 all saw it (``stand_place``).
@@ -194,6 +197,17 @@ class Decision:
     @property
     def decided_at(self) -> datetime:
         return self.closed_at + timedelta(seconds=self.processing_s)
+
+
+class LoadSource(Protocol):
+    """What the event store says a crane holds (the reach-in rule's load, module docstring;
+    ``workers.loads``)."""
+
+    def holding(self, crane: str, now: datetime, after: datetime | None) -> bool | None:
+        """True if the store has ``crane`` holding a workpiece at ``now``, False if idle, None
+        if it cannot tell: the crane in Error (awaiting an operator), or the store's state of
+        it older than ``after``, the time of the pipeline's latest fact about it."""
+        ...
 
 
 class PipelineSink(Protocol):
@@ -595,6 +609,9 @@ class SitePipeline:
     ``none`` and unemitted ones included: diagnostics."""
     keep_evidence: bool = True
     """Give each emitted fact's ``Decision`` its keyframes (two JPEG encodes per view)."""
+    loads: LoadSource | None = None
+    """Where the reach-in rule reads a crane's load first: the store, corrected by operators.
+    Where it cannot tell (or None), the pipeline's own latest primitive says."""
     crop_size: int = CLIP_SIZE
     crop_side_factor: float = SIDE_FACTOR
     """How crops are cut: the classifier's input unless the pipeline's own clips are being
@@ -612,6 +629,8 @@ class SitePipeline:
         """Per crane, the ids of its latest facts: a fact is never emitted twice."""
         self._holding: dict[str, bool] = {}
         """Per crane, whether its latest emitted primitive was a grasp (the reach-in rule)."""
+        self._latest_fact: dict[str, datetime] = {}
+        """Per crane, the time of its latest emitted primitive (what the store must have)."""
         self._last_time: datetime | None = None
         self._frames: Mapping[str, NDArray[np.uint8]] = {}
         """The latest step's frames: a fact's keyframes show its camera's frame as decided."""
@@ -721,8 +740,17 @@ class SitePipeline:
             self._notify(proposal, classified, cameras)
         if not reached_in:
             return classified, cameras, clip_s, classification_s
-        decision = reach_in_decision(self._holding.get(proposal.crane), classified, by_clip=by_clip)
+        decision = reach_in_decision(self._load(proposal.crane), classified, by_clip=by_clip)
         return decision, cameras, clip_s, classification_s
+
+    def _load(self, crane: str) -> bool | None:
+        """Whether ``crane`` holds a workpiece now: the store's word where it has one (an
+        operator's correction included), else the crane's latest emitted primitive."""
+        if self.loads is not None and self._last_time is not None:
+            told = self.loads.holding(crane, self._last_time, self._latest_fact.get(crane))
+            if told is not None:
+                return told
+        return self._holding.get(crane)
 
     def _stream(self, crane: str, now: datetime, began: float) -> Decision | None:
         settings = self.streaming
@@ -742,7 +770,7 @@ class SitePipeline:
             # validation day (paper, seed 1003) it was sure of the wrong handling at a furnace
             # grasp, whose whole clip was sure of the right one. So it does not decide here.
             state.reach_in_checked = True
-            if self._holding.get(crane) is None:
+            if self._load(crane) is None:
                 return None  # no load yet: the stand's close decides, with its whole clip
             decision, cameras, clip_s, classification_s = self._decide(run, True, by_clip=False)
             assert decision is not None  # the load is known: it decides
@@ -882,6 +910,7 @@ class SitePipeline:
         self.seconds.sink += time.perf_counter() - mark
         self.counts.facts += 1
         self._holding[proposal.crane] = decision.activity == "grasp"
+        self._latest_fact[proposal.crane] = fact.time
         return record
 
 

@@ -125,7 +125,7 @@ def create_app(
     allow_every_method(app)
     document_shared_answers(app, ingest_item_schemas()[2])
     app.include_router(sessions_router(users, login_limiter or LoginLimiter()))
-    app.include_router(ingest_router(store, tokens, metrics=metrics))
+    app.include_router(ingest_router(store, tokens, projector=projector, metrics=metrics))
     app.include_router(commands_router(store, projector, site, clock or _utc_now, metrics))
     app.include_router(history_router(store, projector, site))
     live = LiveStream(store, projector, site)

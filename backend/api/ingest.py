@@ -2,6 +2,11 @@
 
     POST /api/ingest/facts       {"facts": [FACT, ...]}            -> {appended, duplicates, head}
     POST /api/ingest/telemetry   {"positions": [POSITION, ...]}    -> {appended, duplicates}
+    GET  /api/ingest/cranes                                        -> {cranes: [...], position}
+
+The last is the one way back: what each crane holds in the live state, so that the pipeline's
+reach-in rule follows an operator's correction (``workers.loads.BackendLoads``). It tells a
+worker no more than that, and nothing of cameras.
 
 Items are DESIGN.md's recorded-fact JSON forms (``CranePosition`` for telemetry). Both need a
 bearer token with the ``ingest`` scope (``backend.api.auth``).
@@ -34,9 +39,17 @@ from pydantic import BaseModel, TypeAdapter, ValidationError
 from starlette.concurrency import run_in_threadpool
 
 from backend.api.auth import token_with_scope
-from backend.api.schemas import EventIdConflict, FactsIngested, Problem, TelemetryIngested
+from backend.api.schemas import (
+    CraneLoad,
+    CraneLoads,
+    EventIdConflict,
+    FactsIngested,
+    Problem,
+    TelemetryIngested,
+)
 from backend.domain.events import DERIVED_TYPES, FACT_TYPES, CranePosition, Fact
 from backend.metrics import Metrics, appended_facts
+from backend.projector import LiveProjector
 from backend.store.base import EventStore
 from backend.store.errors import EventIdReused
 from backend.store.tokens import ApiToken, TokenRegistry
@@ -94,11 +107,16 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
     503: {"model": Problem, "description": "The store is unreachable: spool and retry."},
 }
 
+_READ_ERRORS: dict[int | str, dict[str, Any]] = {
+    k: v for k, v in _ERRORS.items() if k in (401, 403)
+}
+
 
 def ingest_router(
     store: EventStore,
     tokens: TokenRegistry | None,
     *,
+    projector: LiveProjector | None = None,
     max_items: int = MAX_BATCH_ITEMS,
     max_body_bytes: int = MAX_BODY_BYTES,
     metrics: Metrics | None = None,
@@ -152,6 +170,19 @@ def ingest_router(
         return FactsIngested(
             appended=result.appended, duplicates=result.duplicates, head=result.head
         )
+
+    if projector is not None:
+        live = projector
+
+        @router.get("/cranes", response_model=CraneLoads, responses=_READ_ERRORS)
+        def crane_loads(token: Annotated[ApiToken, ingest_scope]) -> CraneLoads:
+            """What each crane holds in the live state (the pipeline's reach-in rule)."""
+            state, position = live.view()
+            cranes = [
+                CraneLoad(crane=crane, state=c.status, workpiece=c.workpiece, since=c.since)
+                for crane, c in state.cranes.items()
+            ]
+            return CraneLoads(cranes=cranes, position=position)
 
     @router.post(
         "/telemetry",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from datetime import datetime
 from typing import Any, Literal
 
 from pydantic import BaseModel, Field
@@ -84,6 +85,25 @@ class FactsIngested(BaseModel):
     appended: int = Field(description="Facts written to the log now.")
     duplicates: int = Field(description="Facts already in the log (or repeated in the batch).")
     head: int = Field(description="Last position in the event log after the append.")
+
+
+class CraneLoad(BaseModel):
+    """What one crane holds in the live state (``GET /api/ingest/cranes``)."""
+
+    crane: str
+    state: Literal["Idle", "Holding", "Error"]
+    workpiece: str | None = Field(default=None, description="The workpiece it is coupled to.")
+    since: datetime | None = Field(
+        default=None, description="When it entered its state; absent: Idle since the start."
+    )
+
+
+class CraneLoads(BaseModel):
+    """Every crane's load, for the pipeline's reach-in rule: how an operator's Recover in the
+    browser reaches perception."""
+
+    cranes: list[CraneLoad]
+    position: int = Field(description="The last log position folded into this state.")
 
 
 class TelemetryIngested(BaseModel):

@@ -94,6 +94,7 @@ def _ingest(args: argparse.Namespace, stop: threading.Event) -> int:
     from backend.settings import load_settings
     from workers.camera_reports import CameraReporter, http_delivery
     from workers.emit import Emitter, SpoolBusy
+    from workers.loads import BackendLoads
     from workers.perception import FrontEnd
     from workers.pipeline import SitePipeline
     from workers.sinks import EmitterSink
@@ -130,7 +131,11 @@ def _ingest(args: argparse.Namespace, stop: threading.Event) -> int:
         for source in sources:
             source.close()
         raise UsageError(str(exc)) from exc
-    pipeline = SitePipeline(site, FrontEnd(site, estimator), classifier, EmitterSink(emitter))
+    # the backend's crane states, operators' corrections included, decide reach-ins first
+    loads = BackendLoads(settings.backend_url, token)
+    pipeline = SitePipeline(
+        site, FrontEnd(site, estimator), classifier, EmitterSink(emitter), loads=loads
+    )
     mode = f"distributed via {settings.broker_url}" if settings.broker_url else "embedded"
     log.info(
         "site %s: %d camera(s), %s, posting to %s, spool %s",

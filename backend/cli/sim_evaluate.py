@@ -29,6 +29,11 @@ by the real FSM (``backend.domain.projection.fold``) and the derived events scor
   one misclassification costs its own events and not the rest of the run. ``corrections=False``
   folds the detected facts alone (every Fail then stands until the end). ``suggestions`` says
   how often the API's first recovery suggestion at that instant was the truth's correction.
+  The corrections also reach the pipeline while it runs, as an operator's reach it through the
+  live store: the reach-in rule reads a crane's load from the facts so far and the corrections
+  due by then (``sim.operator.OperatedLoads``). There a correction is due ``delay_s`` after
+  its Fail's fact was recorded (live, the Fail shows only once its fact is committed); the
+  scored fold keeps the protocol above, ``delay_s`` after the Fail's instant.
 
 Latency: each detected fact's ``recorded`` is its ``Decision.decided_at``: the time of the frame
 whose step decided it plus the wall seconds that step took up to the decision, which is when it
@@ -73,7 +78,13 @@ from backend.domain.site import Site, SiteError
 from backend.domain.suggestions import Recovery
 from backend.domain.timestamps import format_time, to_ms
 from sim.mes_feed import FeedError, mes_facts
-from sim.operator import DEFAULT_DELAY_S, SuggestionCheck, TrueShop, corrected_fold
+from sim.operator import (
+    DEFAULT_DELAY_S,
+    OperatedLoads,
+    SuggestionCheck,
+    TrueShop,
+    corrected_fold,
+)
 from sim.recording import RecordingError, read_run
 from workers.activity import ActivityDecision, ActivityModelError, OnnxActivityClassifier
 from workers.pipeline import (
@@ -416,6 +427,11 @@ def evaluate_run(
 
     sink = CollectingSink()
     pipeline = SitePipeline(site, FrontEnd(site, estimator), classifier, sink, streaming)
+    if operator is not None:
+        # the operator's corrections reach the pipeline's load as they would through the store
+        pipeline.loads = OperatedLoads(
+            site, operator, registered, lambda: _recorded(sink.facts), operator_delay_s
+        )
     classifications: list[dict[str, Any]] = []
     pipeline.on_classified = lambda p, d, views: classifications.append(
         _classification(p, d, views)
@@ -423,7 +439,7 @@ def evaluate_run(
     seconds, steps = _replay(run_dir, site, videos, pipeline, progress)
     shop_s = steps / site.cameras[0].fps
 
-    detected = [fact.model_copy(update={"recorded": d.decided_at}) for fact, d in sink.facts]
+    detected = _recorded(sink.facts)
     facts = canonical_order([*registered, *detected])
     began = time.perf_counter()
     made: list[CraneRecovered] = []
@@ -464,6 +480,11 @@ def evaluate_run(
         places=places,
         views_of=views_of,
     )
+
+
+def _recorded(decided: Sequence[tuple[ActivityObserved, Decision]]) -> list[Fact]:
+    """The pipeline's facts, each ``recorded`` when it was decided (module docstring)."""
+    return [fact.model_copy(update={"recorded": d.decided_at}) for fact, d in decided]
 
 
 def _classification(

@@ -34,6 +34,7 @@ from backend.store.errors import StoreClosed
 from backend.store.evidence import EvidenceStore, Keyframe, evidence_beside
 from sim.mes_feed import mes_facts
 from workers.camera_reports import CameraReporter, CameraUpdate, Delivery
+from workers.loads import StoreLoads
 from workers.pipeline import ActivityClassifier, Decision, SitePipeline
 from workers.pose import PoseEstimator
 
@@ -177,7 +178,11 @@ class TwinFeeder:
             offset = timedelta(milliseconds=round((self.clock() - start).total_seconds() * 1000))
             sink = ShiftedStoreSink(self.store, offset, evidence_beside(self.store))
             pipeline = SitePipeline(
-                self.site, FrontEnd(self.site, self.estimator), self.classifier, sink
+                self.site,
+                FrontEnd(self.site, self.estimator),
+                self.classifier,
+                sink,
+                loads=StoreLoads(self.store, self.site),
             )
             reporter = None
             if self.cameras is not None:

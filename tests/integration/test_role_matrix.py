@@ -58,6 +58,8 @@ ROUTES: dict[Endpoint, tuple[int, ...]] = {
     ("GET",    "/api/events"):           (401,  200,   200,    200,  200,  403,  403),
     ("POST",   "/api/ingest/facts"):     (401,  401,   401,    401,  401,  200,  403),
     ("POST",   "/api/ingest/telemetry"): (401,  401,   401,    401,  401,  200,  403),
+    # What each crane holds, for the pipeline's reach-in rule: a worker's token only.
+    ("GET",    "/api/ingest/cranes"):    (401,  401,   401,    401,  401,  200,  403),
     ("POST",   "/api/ingest/cameras"):   (401,  401,   401,    401,  401,  200,  403),
     ("POST",   "/api/ingest/cameras/{camera}/frame"): (401, 401, 401, 401, 401, 204, 403),
     ("GET",    "/api/cameras"):          (401,  200,   200,    200,  200,  403,  403),

@@ -650,6 +650,42 @@ def test_a_loaded_crane_hidden_before_a_furnace_released_there_though_its_clips_
     assert [f.activity for f, _ in plain.facts if isinstance(f, ActivityObserved)] == ["grasp"]
 
 
+@dataclass
+class ToldLoads:
+    """The store's answer to every question about a crane's load, and the questions asked."""
+
+    answer: bool | None
+    asked: list[tuple[str, datetime, datetime | None]] = field(default_factory=list)
+
+    def holding(self, crane: str, now: datetime, after: datetime | None) -> bool | None:
+        self.asked.append((crane, now, after))
+        return self.answer
+
+
+def test_a_reach_in_follows_the_load_the_store_gives_over_the_pipelines_own() -> None:
+    # the pipeline saw the crane grasp in the yard; the store says it is idle (an operator
+    # corrected that grasp away): its reach-in at the furnace is a grasp, not a release
+    def reach_in_with(loads: ToldLoads) -> list[str]:
+        classifier = ScriptedClassifier(script=[GRASPED, NOTHING])
+        sink = CollectingSink()
+        script = grasp_then_reach_in(range(25, 50))
+        front = ScriptedFront(script)
+        pipeline = SitePipeline(REACH_IN, front, classifier, sink, loads=loads)
+        for k in range(len(script)):
+            pipeline.step(at(k), {c: image(c, k) for c in ("c1", "c2", "c3")})
+        return [f.activity for f, _ in sink.facts if isinstance(f, ActivityObserved)]
+
+    corrected = ToldLoads(False)
+    assert reach_in_with(corrected) == ["grasp", "grasp"]
+    # asked once, at the stand's close, naming the pipeline's own grasp as what it must know
+    (asked,) = corrected.asked
+    assert asked[0] == "crane-1"
+    assert asked[2] is not None
+    assert asked[2] < asked[1]
+    # the store cannot tell (the crane in Error): the pipeline's own grasp says it holds
+    assert reach_in_with(ToldLoads(None)) == ["grasp", "release"]
+
+
 LATE = REACH_IN.model_copy(
     update={
         "thresholds": REACH_IN.thresholds.model_copy(update={"grasp_at": 0.65, "release_at": 0.58})

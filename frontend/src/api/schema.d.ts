@@ -446,6 +446,26 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/ingest/cranes": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Crane Loads
+         * @description What each crane holds in the live state (the pipeline's reach-in rule).
+         */
+        get: operations["crane_loads_api_ingest_cranes_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/ingest/evidence": {
         parameters: {
             query?: never;
@@ -897,6 +917,43 @@ export interface components {
              * @enum {string}
              */
             type: "CraneFailed";
+        };
+        /**
+         * CraneLoad
+         * @description What one crane holds in the live state (``GET /api/ingest/cranes``).
+         */
+        CraneLoad: {
+            /** Crane */
+            crane: string;
+            /**
+             * Since
+             * @description When it entered its state; absent: Idle since the start.
+             */
+            since?: string | null;
+            /**
+             * State
+             * @enum {string}
+             */
+            state: "Idle" | "Holding" | "Error";
+            /**
+             * Workpiece
+             * @description The workpiece it is coupled to.
+             */
+            workpiece?: string | null;
+        };
+        /**
+         * CraneLoads
+         * @description Every crane's load, for the pipeline's reach-in rule: how an operator's Recover in the
+         *     browser reaches perception.
+         */
+        CraneLoads: {
+            /** Cranes */
+            cranes: components["schemas"]["CraneLoad"][];
+            /**
+             * Position
+             * @description The last log position folded into this state.
+             */
+            position: number;
         };
         /**
          * CranePosition
@@ -3517,6 +3574,44 @@ export interface operations {
                     [name: string]: unknown;
                 };
                 content?: never;
+            };
+        };
+    };
+    crane_loads_api_ingest_cranes_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["CraneLoads"];
+                };
+            };
+            /** @description No token, an unknown one, or a revoked one. */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description The token does not grant the `ingest` scope. */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Problem"];
+                };
             };
         };
     };

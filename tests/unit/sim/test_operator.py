@@ -21,7 +21,7 @@ from backend.domain.events import (
 from backend.domain.suggestions import Recovery
 from backend.domain.timestamps import format_time
 from backend.sites import default_site
-from sim.operator import TrueShop, agrees, corrected_fold
+from sim.operator import OperatedLoads, TrueShop, agrees, corrected_fold
 
 SITE = default_site()
 START = datetime(2024, 10, 1, 6, 0, tzinfo=UTC)
@@ -115,6 +115,51 @@ def test_a_later_primitive_is_folded_onto_the_corrected_state() -> None:
 
     assert types(folded.result.derived) == ["Incoming", "Fail", "RecoverHolding", "Release"]
     assert folded.result.state.active["WP1"].x == ELSEWHERE[0]
+
+
+def test_until_folds_the_shop_as_it_stood_then_before_the_operator_had_acted() -> None:
+    truth = TrueShop(
+        [crane_record(0, None), crane_record(10, "WP1")],
+        [piece_record(0, "placed", *YARD), piece_record(10, "carried", *YARD)],
+    )
+    facts = [*REGISTERED, observe(10, "release", *YARD)]
+
+    before = corrected_fold(facts, SITE, truth, delay_s=15, until=at(24))
+    after = corrected_fold(facts, SITE, truth, delay_s=15, until=at(25))
+
+    assert types(before.result.derived) == ["Incoming", "Fail"]
+    assert before.result.state.crane("crane-1").status == "Error"
+    assert types(after.result.derived) == ["Incoming", "Fail", "RecoverHolding"]
+
+
+def test_the_pipelines_load_is_the_store_the_operator_corrects() -> None:
+    # the pipeline saw a release where the crane grasped WP1: the store fails it, the operator
+    # corrects it 15 s later, and from then the pipeline is told the crane holds WP1
+    truth = TrueShop(
+        [crane_record(0, None), crane_record(10, "WP1")],
+        [piece_record(0, "placed", *YARD), piece_record(10, "carried", *YARD)],
+    )
+    emitted: list[Fact] = []
+    loads = OperatedLoads(SITE, truth, REGISTERED, lambda: emitted, delay_s=15)
+    assert loads.holding("crane-1", at(5)) is False
+    emitted.append(observe(10, "release", *YARD).model_copy(update={"recorded": at(12)}))
+    assert loads.holding("crane-1", at(20)) is None  # in Error: the store cannot tell
+    assert loads.holding("crane-1", at(26)) is None  # the operator saw it at 12 s
+    assert loads.holding("crane-1", at(27)) is True
+
+
+def test_an_operator_who_sees_a_fail_when_it_is_recorded_acts_after_that() -> None:
+    truth = TrueShop(
+        [crane_record(0, None), crane_record(10, "WP1")],
+        [piece_record(0, "placed", *YARD), piece_record(10, "carried", *YARD)],
+    )
+    late = observe(10, "release", *YARD).model_copy(update={"recorded": at(30)})
+    folded = corrected_fold([*REGISTERED, late], SITE, truth, delay_s=15, seen_when_recorded=True)
+    assert folded.result.derived[-1].type == "RecoverHolding"
+    assert folded.result.derived[-1].time == at(45)
+    # by default the operator acts after the Fail's instant, as the scored fold does
+    folded = corrected_fold([*REGISTERED, late], SITE, truth, delay_s=15)
+    assert folded.result.derived[-1].time == at(25)
 
 
 def test_without_a_fail_the_fold_is_the_plain_one() -> None:

@@ -1,0 +1,108 @@
+"""Where the pipeline reads what a crane holds: the event store, operators' corrections included.
+
+The reach-in rule decides a stand the crane's clips are unsure of by its load
+(``workers.pipeline``, ``SitePipeline.loads``). The pipeline's own latest primitive is a poor
+witness after a mistake: one false grasp makes every later reach-in of that crane wrong until a
+sure clip says otherwise. The store knows better once an operator has resolved the Error that
+the mistake raised (``RecoverIdle``, ``RecoverHolding``), so the pipeline asks it first:
+
+- ``StoreLoads``: the embedded mode (the demo), in process: the store's facts folded.
+- ``BackendLoads``: ``forgetrace ingest``: ``GET /api/ingest/cranes`` with the worker's token.
+  The backend may not have the pipeline's latest facts yet (batched, or spooled while it is
+  away), so its word counts only where its crane state is at least as recent as the
+  pipeline's latest fact about that crane. Unreachable or behind, it says nothing, and the
+  pipeline's own belief decides.
+
+Both answer None while the crane is in Error (waiting for an operator): the store cannot tell.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import http.client
+import json
+import logging
+import urllib.error
+import urllib.request
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Protocol
+
+from backend.domain.events import Fact
+from backend.domain.projection import canonical_order, fold
+from backend.domain.site import Site
+from backend.domain.state import CraneStatus
+
+log = logging.getLogger(__name__)
+
+
+def _holding(status: CraneStatus) -> bool | None:
+    return True if status == "Holding" else False if status == "Idle" else None
+
+
+class FactReader(Protocol):
+    """What ``StoreLoads`` needs of ``backend.store.EventStore``."""
+
+    def read(self, after: int = 0, limit: int | None = None) -> list[Fact]: ...
+
+
+@dataclass
+class StoreLoads:
+    """The store's loads, in process: every fact in it folded. Appends are synchronous, so the
+    store always has the pipeline's latest fact; its clock may be moved (the demo's), so the
+    current state answers, whatever instant the pipeline is at."""
+
+    store: FactReader
+    site: Site
+
+    def holding(self, crane: str, now: datetime, after: datetime | None = None) -> bool | None:
+        state = fold(canonical_order(self.store.read()), self.site, derive=False).state
+        return _holding(state.crane(crane).status)
+
+
+@dataclass
+class BackendLoads:
+    """The live state's loads, asked of the backend (module docstring). A failed request is
+    logged once per outage, not once per question."""
+
+    base_url: str
+    token: str
+    timeout_s: float = 2.0
+    _failing: bool = False
+
+    def __repr__(self) -> str:  # never the token
+        return f"BackendLoads({self.base_url!r})"
+
+    def holding(self, crane: str, now: datetime, after: datetime | None = None) -> bool | None:
+        url = self.base_url.rstrip("/") + "/api/ingest/cranes"
+        request = urllib.request.Request(url, headers={"Authorization": f"Bearer {self.token}"})
+        try:
+            with urllib.request.urlopen(request, timeout=self.timeout_s) as response:
+                answer = json.loads(response.read())
+            entry = next((c for c in answer["cranes"] if c["crane"] == crane), None)
+        except urllib.error.HTTPError as exc:
+            with contextlib.suppress(OSError):
+                exc.close()
+            self._failed(f"GET {url}: HTTP {exc.code}")
+            return None
+        except (urllib.error.URLError, OSError, http.client.HTTPException) as exc:
+            self._failed(f"GET {url}: {getattr(exc, 'reason', None) or exc}")
+            return None
+        except (ValueError, KeyError, TypeError) as exc:
+            self._failed(f"GET {url}: not a crane list ({exc})")
+            return None
+        if self._failing:
+            log.info("crane loads: the backend answers again")
+            self._failing = False
+        if entry is None:
+            return None
+        since = None if entry.get("since") is None else datetime.fromisoformat(entry["since"])
+        if after is not None and (since is None or since < after):
+            return None  # the backend has not folded the pipeline's latest fact yet
+        status = entry.get("state")
+        return _holding(status) if status in ("Idle", "Holding", "Error") else None
+
+    def _failed(self, why: str) -> None:
+        if not self._failing:
+            log.warning("crane loads: %s; the pipeline's own belief decides meanwhile", why)
+            self._failing = True
