@@ -24,7 +24,7 @@ import json
 import logging
 import urllib.error
 import urllib.request
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Protocol
 
@@ -68,7 +68,8 @@ class BackendLoads:
     base_url: str
     token: str
     timeout_s: float = 2.0
-    _failing: bool = False
+    _failing: bool = field(default=False, init=False)
+    """Whether the last question went unanswered (an outage is logged when it begins)."""
 
     def __repr__(self) -> str:  # never the token
         return f"BackendLoads({self.base_url!r})"
