@@ -22,8 +22,11 @@ import contextlib
 import http.client
 import json
 import logging
+import math
+import time
 import urllib.error
 import urllib.request
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Protocol
@@ -63,18 +66,25 @@ class StoreLoads:
 @dataclass
 class BackendLoads:
     """The live state's loads, asked of the backend (module docstring). A failed request is
-    logged once per outage, not once per question."""
+    logged once per outage, not once per question, and the backend is not asked again for
+    ``retry_after_s``: the question is asked inside a pipeline step, and each try at a backend
+    that is away costs up to ``timeout_s`` of it."""
 
     base_url: str
     token: str
     timeout_s: float = 2.0
+    retry_after_s: float = 30.0
+    clock: Callable[[], float] = time.monotonic
     _failing: bool = field(default=False, init=False)
     """Whether the last question went unanswered (an outage is logged when it begins)."""
+    _quiet_until: float = field(default=-math.inf, init=False)
 
     def __repr__(self) -> str:  # never the token
         return f"BackendLoads({self.base_url!r})"
 
     def holding(self, crane: str, now: datetime, after: datetime | None = None) -> bool | None:
+        if self.clock() < self._quiet_until:
+            return None  # away a moment ago: the pipeline's own belief decides meanwhile
         url = self.base_url.rstrip("/") + "/api/ingest/cranes"
         request = urllib.request.Request(url, headers={"Authorization": f"Bearer {self.token}"})
         try:
@@ -104,6 +114,7 @@ class BackendLoads:
         return _holding(status) if status in ("Idle", "Holding", "Error") else None
 
     def _failed(self, why: str) -> None:
+        self._quiet_until = self.clock() + self.retry_after_s
         if not self._failing:
             log.warning("crane loads: %s; the pipeline's own belief decides meanwhile", why)
             self._failing = True

@@ -80,14 +80,26 @@ def test_a_backend_away_or_refusing_the_token_says_nothing_and_is_reported_once(
     assert secret not in refused.getMessage()
     assert secret not in repr(exporter)
 
-    worker = BackendLoads(backend.url, tokens.create("site-1", ["ingest"]).secret, timeout_s=1.0)
+    # the backend away: one warning, and no question again within retry_after_s
+    clock = [0.0]
+    worker = BackendLoads(
+        backend.url,
+        tokens.create("site-1", ["ingest"]).secret,
+        timeout_s=1.0,
+        retry_after_s=30.0,
+        clock=lambda: clock[0],
+    )
     assert worker.holding("crane-1", at(1)) is False
     backend.stop()
     caplog.clear()
     with caplog.at_level(logging.WARNING, logger="workers.loads"):
         assert worker.holding("crane-1", at(2)) is None
+        clock[0] = 31.0
         assert worker.holding("crane-1", at(3)) is None
     assert len(caplog.records) == 1
     assert "the pipeline's own belief decides" in caplog.records[0].getMessage()
     backend.start()
-    assert worker.holding("crane-1", at(4)) is False
+    clock[0] = 60.0
+    assert worker.holding("crane-1", at(4)) is None  # asked nothing: the last try was at 31 s
+    clock[0] = 61.5
+    assert worker.holding("crane-1", at(5)) is False
