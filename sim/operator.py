@@ -34,6 +34,7 @@ from backend.domain.events import CranePosition, CraneRecovered, Fact, keyed_eve
 from backend.domain.fsm import Rejected, ShopState, apply
 from backend.domain.projection import FoldResult, Rejection, canonical_order
 from backend.domain.site import Site
+from backend.domain.state import load_of
 from backend.domain.suggestions import Recovery, suggest
 from backend.domain.timestamps import parse_time
 
@@ -273,5 +274,4 @@ class OperatedLoads:
         fold = corrected_fold(
             facts, self.site, self.truth, self.delay_s, until=now, seen_when_recorded=True
         )
-        status = fold.result.state.crane(crane).status
-        return True if status == "Holding" else False if status == "Idle" else None
+        return load_of(fold.result.state.crane(crane).status)

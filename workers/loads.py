@@ -6,7 +6,8 @@ witness after a mistake: one false grasp makes every later reach-in of that cran
 sure clip says otherwise. The store knows better once an operator has resolved the Error that
 the mistake raised (``RecoverIdle``, ``RecoverHolding``), so the pipeline asks it first:
 
-- ``StoreLoads``: the embedded mode (the demo), in process: the store's facts folded.
+- ``StoreLoads``: the embedded mode (the demo), in process: the backend's live projection
+  (``backend.projector.LiveProjector``), caught up with the store before it answers.
 - ``BackendLoads``: ``forgetrace ingest``: ``GET /api/ingest/cranes`` with the worker's token.
   The backend may not have the pipeline's latest facts yet (batched, or spooled while it is
   away), so its word counts only where its crane state is at least as recent as the
@@ -29,38 +30,34 @@ import urllib.request
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime
-from typing import Protocol
+from typing import Protocol, get_args
 
-from backend.domain.events import Fact
-from backend.domain.projection import canonical_order, fold
-from backend.domain.site import Site
-from backend.domain.state import CraneStatus
+from backend.domain.state import CraneStatus, ShopState, load_of
 
 log = logging.getLogger(__name__)
 
 
-def _holding(status: CraneStatus) -> bool | None:
-    return True if status == "Holding" else False if status == "Idle" else None
+class LiveState(Protocol):
+    """What ``StoreLoads`` needs of ``backend.projector.LiveProjector``."""
 
+    def catch_up(self, batch: int = 5_000) -> int: ...
 
-class FactReader(Protocol):
-    """What ``StoreLoads`` needs of ``backend.store.EventStore``."""
-
-    def read(self, after: int = 0, limit: int | None = None) -> list[Fact]: ...
+    def folded(self) -> tuple[ShopState, int]: ...
 
 
 @dataclass
 class StoreLoads:
-    """The store's loads, in process: every fact in it folded. Appends are synchronous, so the
-    store always has the pipeline's latest fact; its clock may be moved (the demo's), so the
-    current state answers, whatever instant the pipeline is at."""
+    """The store's loads, in process, from its live projection. Appends are synchronous and
+    the projection catches up first, so it always has the pipeline's latest fact; the store's
+    clock may be moved (the demo's), so the current state answers, whatever instant the
+    pipeline is at."""
 
-    store: FactReader
-    site: Site
+    live: LiveState
 
     def holding(self, crane: str, now: datetime, after: datetime | None = None) -> bool | None:
-        state = fold(canonical_order(self.store.read()), self.site, derive=False).state
-        return _holding(state.crane(crane).status)
+        self.live.catch_up()
+        state, _ = self.live.folded()
+        return load_of(state.crane(crane).status)
 
 
 @dataclass
@@ -111,7 +108,7 @@ class BackendLoads:
         if after is not None and (since is None or since < after):
             return None  # the backend has not folded the pipeline's latest fact yet
         status = entry.get("state")
-        return _holding(status) if status in ("Idle", "Holding", "Error") else None
+        return load_of(status) if status in get_args(CraneStatus) else None
 
     def _failed(self, why: str) -> None:
         self._quiet_until = self.clock() + self.retry_after_s

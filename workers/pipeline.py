@@ -627,10 +627,9 @@ class SitePipeline:
         self._streamed: dict[str, _Streamed] = {}
         self._emitted: dict[str, deque[str]] = {}
         """Per crane, the ids of its latest facts: a fact is never emitted twice."""
-        self._holding: dict[str, bool] = {}
-        """Per crane, whether its latest emitted primitive was a grasp (the reach-in rule)."""
-        self._latest_fact: dict[str, datetime] = {}
-        """Per crane, the time of its latest emitted primitive (what the store must have)."""
+        self._latest: dict[str, ActivityObserved] = {}
+        """Per crane, its latest emitted primitive: its own idea of the load (the reach-in
+        rule), and what the store must have folded before its word counts."""
         self._last_time: datetime | None = None
         self._frames: Mapping[str, NDArray[np.uint8]] = {}
         """The latest step's frames: a fact's keyframes show its camera's frame as decided."""
@@ -726,11 +725,17 @@ class SitePipeline:
         return self._emit(proposal, decision, cameras, now, began, clip_s, classification_s, False)
 
     def _decide(
-        self, proposal: Proposal, reached_in: bool, *, by_clip: bool = True
+        self,
+        proposal: Proposal,
+        reached_in: bool,
+        *,
+        by_clip: bool = True,
+        load: bool | None = None,
     ) -> tuple[ActivityDecision | None, tuple[str, ...], float, float]:
         """The proposal's clips classified, and the reach-in rule applied if it reached in
-        (``reach_in_decision``, ``by_clip``): the decision (None if nothing says), the views
-        classified, the clip and classification seconds."""
+        (``reach_in_decision``, ``by_clip``; the crane's ``load`` if the caller already asked
+        for it): the decision (None if nothing says), the views classified, the clip and
+        classification seconds."""
         outcome = self._classify(proposal)
         classified: ActivityDecision | None = None
         cameras: tuple[str, ...] = ()
@@ -740,17 +745,21 @@ class SitePipeline:
             self._notify(proposal, classified, cameras)
         if not reached_in:
             return classified, cameras, clip_s, classification_s
-        decision = reach_in_decision(self._load(proposal.crane), classified, by_clip=by_clip)
+        if load is None:
+            load = self._load(proposal.crane)
+        decision = reach_in_decision(load, classified, by_clip=by_clip)
         return decision, cameras, clip_s, classification_s
 
     def _load(self, crane: str) -> bool | None:
         """Whether ``crane`` holds a workpiece now: the store's word where it has one (an
         operator's correction included), else the crane's latest emitted primitive."""
+        latest = self._latest.get(crane)
         if self.loads is not None and self._last_time is not None:
-            told = self.loads.holding(crane, self._last_time, self._latest_fact.get(crane))
+            after = None if latest is None else latest.time
+            told = self.loads.holding(crane, self._last_time, after)
             if told is not None:
                 return told
-        return self._holding.get(crane)
+        return None if latest is None else latest.activity == "grasp"
 
     def _stream(self, crane: str, now: datetime, began: float) -> Decision | None:
         settings = self.streaming
@@ -770,9 +779,12 @@ class SitePipeline:
             # validation day (paper, seed 1003) it was sure of the wrong handling at a furnace
             # grasp, whose whole clip was sure of the right one. So it does not decide here.
             state.reach_in_checked = True
-            if self._load(crane) is None:
+            load = self._load(crane)
+            if load is None:
                 return None  # no load yet: the stand's close decides, with its whole clip
-            decision, cameras, clip_s, classification_s = self._decide(run, True, by_clip=False)
+            decision, cameras, clip_s, classification_s = self._decide(
+                run, True, by_clip=False, load=load
+            )
             assert decision is not None  # the load is known: it decides
             state.emitted = True
             self.counts.reached_in += 1
@@ -909,8 +921,7 @@ class SitePipeline:
         self.sink.fact(fact, record)
         self.seconds.sink += time.perf_counter() - mark
         self.counts.facts += 1
-        self._holding[proposal.crane] = decision.activity == "grasp"
-        self._latest_fact[proposal.crane] = fact.time
+        self._latest[proposal.crane] = fact
         return record
 
 

@@ -177,7 +177,7 @@ def ingest_router(
         @router.get("/cranes", response_model=CraneLoads, responses=_READ_ERRORS)
         def crane_loads(token: Annotated[ApiToken, ingest_scope]) -> CraneLoads:
             """What each crane holds in the live state (the pipeline's reach-in rule)."""
-            state, position = live.view()
+            state, position = live.folded()  # no telemetry overlay: only the states count
             cranes = [
                 CraneLoad(crane=crane, state=c.status, workpiece=c.workpiece, since=c.since)
                 for crane, c in state.cranes.items()

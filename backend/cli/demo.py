@@ -76,7 +76,14 @@ def run(args: argparse.Namespace) -> int:
         from backend.demo.twin import TwinFeeder
 
         target = TwinFeeder(
-            run_dir, store, site, estimator, classifier, speed=args.speed, cameras=app.state.cameras
+            run_dir,
+            store,
+            site,
+            estimator,
+            classifier,
+            speed=args.speed,
+            cameras=app.state.cameras,
+            projector=app.state.projector,
         ).run
     feed = threading.Thread(target=target, args=(stop,), name="demo-feed", daemon=True)
     feed.start()

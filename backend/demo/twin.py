@@ -29,6 +29,7 @@ from pathlib import Path
 from backend.camera_board import CameraBoard, CameraFrame, CameraReport
 from backend.domain.events import ActivityObserved, CranePosition, Fact
 from backend.domain.site import Site
+from backend.projector import LiveProjector
 from backend.store.base import EventStore
 from backend.store.errors import StoreClosed
 from backend.store.evidence import EvidenceStore, Keyframe, evidence_beside
@@ -149,6 +150,9 @@ class TwinFeeder:
     clock: Callable[[], datetime] = _utc_now
     cameras: CameraBoard | None = None
     """Where the camera page's health and frames go (the API's ``app.state.cameras``)."""
+    projector: LiveProjector | None = None
+    """The store's live projection (the API's ``app.state.projector``), which the pipeline's
+    reach-in rule reads each crane's load from; None: one of the feeder's own."""
     finished: threading.Event = field(default_factory=threading.Event)
 
     def __post_init__(self) -> None:
@@ -182,7 +186,7 @@ class TwinFeeder:
                 FrontEnd(self.site, self.estimator),
                 self.classifier,
                 sink,
-                loads=StoreLoads(self.store, self.site),
+                loads=StoreLoads(self.projector or LiveProjector(self.store, self.site)),
             )
             reporter = None
             if self.cameras is not None:

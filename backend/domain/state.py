@@ -21,6 +21,12 @@ CraneStatus: TypeAlias = Literal["Idle", "Holding", "Error"]
 WorkpieceStatus: TypeAlias = Literal["Placed", "Carried", "Terminated"]
 
 
+def load_of(status: CraneStatus) -> bool | None:
+    """Whether a crane in ``status`` holds a workpiece: None in Error, where nobody knows until
+    an operator resolves it (the pipeline's reach-in rule asks, ``workers.loads``)."""
+    return True if status == "Holding" else False if status == "Idle" else None
+
+
 @dataclass(frozen=True, slots=True)
 class CraneState:
     status: CraneStatus = "Idle"

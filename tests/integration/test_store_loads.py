@@ -1,5 +1,6 @@
 """The embedded pipeline's load is the store's (``workers.loads.StoreLoads``), on a real event
-store of each engine: the facts in it folded, an operator's correction included."""
+store of each engine and the backend's live projection of it, an operator's correction
+included."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from backend.domain.events import (
     CraneRecovered,
     WorkpieceRegistered,
 )
+from backend.projector import LiveProjector
 from backend.sites import default_site
 from backend.store.base import EventStore
 from workers.loads import StoreLoads
@@ -31,7 +33,7 @@ def observe(seconds: float, activity: Activity, x: float, y: float) -> ActivityO
 def test_the_store_tells_the_pipeline_what_a_crane_holds_and_an_operators_correction(
     store: EventStore,
 ) -> None:
-    loads = StoreLoads(store, SITE)
+    loads = StoreLoads(LiveProjector(store, SITE))
     store.append([WorkpieceRegistered(time=at(0), workpiece="WP1", x=YARD[0], y=YARD[1])])
     assert loads.holding("crane-1", at(1)) is False
     store.append([observe(10, "grasp", *YARD)])
