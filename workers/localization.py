@@ -427,6 +427,10 @@ class AssociationSettings:
     """A crane whose reported x moved at least ``drive_min_mm`` along its rail over its last
     ``drive_window_s`` of reports was driving that way when last seen: unseen, it may make way
     for a neighbour in that direction only (``CraneLocalizer._make_way``)."""
+    crossing_heights: bool = True
+    """Whether views of one role that face each other may place a crane at the height their
+    rays cross, where the hoist has moved far from the held height
+    (``CraneLocalizer._crossing_height``)."""
     separation_share: float = 0.5
     """Neighbours on a rail are placed at least this share of the site's ``rail_separation_mm``
     apart (the rest is room for one-view noise). Without it the rail order is all that keeps
@@ -530,8 +534,10 @@ class CraneLocalizer:
     (``_spreads``), and they count together only if those points agree within
     ``max_disagreement_sigmas`` of their noises; their place is the noise-weighted mean, so a
     near view outweighs a far one, and their disagreement costs ``disagreement_cost_mm`` per
-    sigma. (Without pixel noise, or with the paper's model: only if their best fit lies within
-    ``height_tolerance_mm`` of the held height, at ``len(views)`` times its residual.) A
+    sigma. Once they count as one crane, and their rays cross at a height far from the held
+    one, they are placed where they cross (``_crossing_height``; the height reported is still
+    the held one). (Without pixel noise, or with the paper's model: only if their best fit lies
+    within ``height_tolerance_mm`` of the held height, at ``len(views)`` times its residual.) A
     per-camera track that swaps objects is thus outvoted by the other views, or by continuity
     and the rail order when a camera sees a crane alone. When every observation's track is
     already bound and the bound assignment is feasible and consistent (residuals under
@@ -550,7 +556,10 @@ class CraneLocalizer:
       where the views put a point at that height (their mean; for the paper's model eq. 2 at
       z). ``residual_mm`` is their disagreement when two views
       of one role saw it, else absent. x and y are then only as good as that assumed height, and
-      are clamped to the floorplan (at a wrong height a far view can put it outside).
+      are clamped to the floorplan (at a wrong height a far view can put it outside). Where two
+      views of one role face each other and their rays cross far from the held height (the
+      tongs lowered), x and y are where they cross (``_crossing_height``); z is still the held
+      height.
     - ``predicted``: no camera saw it this step; x, y, z are its last reported position (x
       moved on where it made way for a neighbour), for up to ``predict_for_s`` after it was
       last seen; ``cameras`` is empty. Later: nothing.
@@ -882,6 +891,15 @@ class CraneLocalizer:
                     if apart > settings.max_disagreement_sigmas:
                         return None
                     cost += settings.disagreement_cost_mm * apart
+                    crossing = self._crossing_height(views, z, crane, last_fix, time)
+                    if crossing is not None:
+                        try:
+                            per_view = np.array(
+                                [self.model.floor_at_height(v, crossing) for v in views]
+                            )
+                        except np.linalg.LinAlgError:
+                            return None
+                        x, y = (float(v) for v in weights @ per_view / weights.sum())
             residual = (
                 float(np.sqrt(np.mean(np.sum((per_view - (x, y)) ** 2, axis=1))))
                 if len(views) > 1
@@ -913,6 +931,77 @@ class CraneLocalizer:
             cost += settings.first_sighting_cost_mm + prior
         cameras = tuple(sorted(o.camera_id for o in group))
         return _Candidate(cost, x, y, z, residual, quality, cameras, spread)
+
+    def _crossing_height(
+        self,
+        views: Sequence[View],
+        held_z: float,
+        crane: str,
+        last_fix: _Position | None,
+        time: datetime,
+    ) -> float | None:
+        """The height at which views of one role put the crane at one place, where it differs
+        from the held height ``held_z`` by more than its own uncertainty and the hoist could
+        be there; None otherwise (the held height reads on).
+
+        Two longitudinal cameras at the two ends of the yard look at a crane between them from
+        opposite sides: their rays cross in the vertical plane along the rails, steeply enough
+        to tell where the tongs hang once the hoist has lowered them far from the held height
+        (read at that height, each view puts the crane metres off, in opposite directions, and
+        their mean is still a metre or more off). The height they meet at is uncertain by the
+        views' pixel noise over how differently their floor points move with height; it is
+        used only where it lies more than twice that, and more than ``height_noise_mm``, from
+        the held height (a crane standing at the travel height keeps the held reading, which
+        is better then), and within the hoist's reach of the last multi-view fix
+        (``hoist_speed_mm_s``). Reported z stays the held one (a ``single_view`` position),
+        only x and y come from the crossing. Each view's floor point is a straight line in
+        the height, so the height of least pixel-weighed disagreement has a closed form."""
+        assert self.model is not None
+        settings = self.settings
+        if not settings.crossing_heights or settings.pixel_noise_px is None:
+            return None
+        low, high = self._z_ranges[crane]
+        noise = settings.pixel_noise_px
+        try:
+            bottom = np.array([self.model.floor_at_height(v, low) for v in views])
+            top = np.array([self.model.floor_at_height(v, high) for v in views])
+            held = np.array([self.model.floor_at_height(v, held_z) for v in views])
+            pixel_mm = np.array(
+                [
+                    max(
+                        math.dist(
+                            self.model.floor_at_height(
+                                replace(v, pixel=(v.pixel[0] + du, v.pixel[1] + dv)), held_z
+                            ),
+                            tuple(held[k]),
+                        )
+                        for du, dv in ((noise, 0.0), (0.0, noise))
+                    )
+                    for k, v in enumerate(views)
+                ]
+            )
+        except np.linalg.LinAlgError:
+            return None
+        weights = 1.0 / np.square(np.maximum(pixel_mm, 1.0))
+        slope = (top - bottom) / (high - low)
+        mean_bottom = weights @ bottom / weights.sum()
+        mean_slope = weights @ slope / weights.sum()
+        apart, spread = bottom - mean_bottom, slope - mean_slope
+        steepness = float(weights @ np.sum(spread * spread, axis=1))
+        if steepness <= 0.0:
+            return None
+        z = low - float(weights @ np.sum(apart * spread, axis=1)) / steepness
+        uncertainty = 1.0 / math.sqrt(steepness)
+        if not low <= z <= high:
+            return None
+        if abs(z - held_z) <= max(2.0 * uncertainty, settings.height_noise_mm):
+            return None
+        if last_fix is not None:
+            elapsed = (time - last_fix.time).total_seconds()
+            reach = settings.height_noise_mm + settings.hoist_speed_mm_s * elapsed
+            if abs(z - last_fix.z_mm) > reach:
+                return None
+        return z
 
     def _spreads(
         self,

@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import replace
 from datetime import UTC, datetime, timedelta
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import pytest
@@ -345,7 +345,7 @@ def hinge_pixel(camera: str, point: Sequence[float]) -> tuple[float, float] | No
 
 
 def localizer(
-    model: Literal["homography", "projective"] = "projective", **changes: float
+    model: Literal["homography", "projective"] = "projective", **changes: Any
 ) -> CraneLocalizer:
     return CraneLocalizer(
         SITE,
@@ -754,3 +754,40 @@ def test_a_track_judged_no_crane_while_the_crane_was_elsewhere_stays_none_when_i
     fresh = replace(ghost, track_id=6)
     facts = after_ten_seconds_beside_crane_1().step(later, {"c1": [fresh], "c3": [crane_2]})
     assert [f.crane for f in facts] == ["crane-1", "crane-2"]
+
+
+def lowered_between_facing_views(crane_localizer: CraneLocalizer) -> CranePosition:
+    """crane-2 fixed by c1, c2 and c3 at the travel height at x 40 m, then seen by c1 and c2
+    alone (both longitudinal, at the two ends of the yard) with its tongs lowered to 300 mm."""
+    at = (40_000.0, 8_000.0)
+    crane_localizer.step(T0, sightings({"a": (*at, 1_800.0)}, ("c1", "c2", "c3")))
+    lowered = (*at, 300.0)
+    assert all(seen_by(PINHOLES[c], lowered) for c in ("c1", "c2"))
+    (fact,) = crane_localizer.step(
+        T0 + timedelta(seconds=10), sightings({"a": lowered}, ("c1", "c2"))
+    )
+    return fact
+
+
+def test_two_facing_views_of_one_role_place_lowered_tongs_where_their_rays_cross() -> None:
+    fact = lowered_between_facing_views(localizer())
+    assert fact.quality == "single_view"
+    assert fact.z == pytest.approx(1_800.0)  # reported: the held height, as for any one role
+    assert np.hypot(fact.x - 40_000.0, fact.y - 8_000.0) < 100.0
+    # read at the held height, the two views put it metres apart and their mean is still off
+    held = lowered_between_facing_views(localizer(crossing_heights=False))
+    assert np.hypot(held.x - 40_000.0, held.y - 8_000.0) > 500.0
+
+
+def test_facing_views_at_the_held_height_keep_the_held_reading() -> None:
+    crane_localizer = localizer()
+    at = (40_000.0, 8_000.0, 1_800.0)
+    crane_localizer.step(T0, sightings({"a": at}, ("c1", "c2", "c3")))
+    nudged = {"c1": [crane_track(1, (pixel("c1", at)[0], pixel("c1", at)[1] + 1.0))]}
+    nudged["c2"] = sightings({"a": at}, ("c2",))["c2"]
+    (fact,) = crane_localizer.step(T0 + timedelta(seconds=1), nudged)
+    settings = crane_localizer.settings
+    held = CraneLocalizer(SITE, x_order=X_ORDER, settings=replace(settings, crossing_heights=False))
+    held.step(T0, sightings({"a": at}, ("c1", "c2", "c3")))
+    (same,) = held.step(T0 + timedelta(seconds=1), nudged)
+    assert (fact.x, fact.y) == (same.x, same.y)
