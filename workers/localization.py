@@ -891,7 +891,7 @@ class CraneLocalizer:
                     if apart > settings.max_disagreement_sigmas:
                         return None
                     cost += settings.disagreement_cost_mm * apart
-                    crossing = self._crossing_height(views, z, crane, last_fix, time)
+                    crossing = self._crossing_height(views, per_view, z, crane, last_fix, time)
                     if crossing is not None:
                         try:
                             per_view = np.array(
@@ -935,13 +935,15 @@ class CraneLocalizer:
     def _crossing_height(
         self,
         views: Sequence[View],
+        held: NDArray[np.float64],
         held_z: float,
         crane: str,
         last_fix: _Position | None,
         time: datetime,
     ) -> float | None:
         """The height at which views of one role put the crane at one place, where it differs
-        from the held height ``held_z`` by more than its own uncertainty and the hoist could
+        from the held height ``held_z`` (their floor points there: ``held``) by more than its
+        own uncertainty and the hoist could
         be there; None otherwise (the held height reads on).
 
         Two longitudinal cameras at the two ends of the yard look at a crane between them from
@@ -961,24 +963,11 @@ class CraneLocalizer:
         if not settings.crossing_heights or settings.pixel_noise_px is None:
             return None
         low, high = self._z_ranges[crane]
-        noise = settings.pixel_noise_px
         try:
             bottom = np.array([self.model.floor_at_height(v, low) for v in views])
             top = np.array([self.model.floor_at_height(v, high) for v in views])
-            held = np.array([self.model.floor_at_height(v, held_z) for v in views])
             pixel_mm = np.array(
-                [
-                    max(
-                        math.dist(
-                            self.model.floor_at_height(
-                                replace(v, pixel=(v.pixel[0] + du, v.pixel[1] + dv)), held_z
-                            ),
-                            tuple(held[k]),
-                        )
-                        for du, dv in ((noise, 0.0), (0.0, noise))
-                    )
-                    for k, v in enumerate(views)
-                ]
+                [self._pixel_spread(v, held_z, point) for v, point in zip(views, held, strict=True)]
             )
         except np.linalg.LinAlgError:
             return None
@@ -1034,23 +1023,33 @@ class CraneLocalizer:
         low, high = self._z_ranges[crane]
         found = []
         for view in views:
-            u, v = view.pixel
             try:
                 base = np.array(self.model.floor_at_height(view, z))
-                shifts = [
-                    self.model.floor_at_height(replace(view, pixel=(u + du, v + dv)), z)
-                    for du, dv in ((settings.pixel_noise_px, 0.0), (0.0, settings.pixel_noise_px))
-                ]
+                pixel_term = self._pixel_spread(view, z, base)
                 heights = [
                     self.model.floor_at_height(view, h)
                     for h in (max(low, z - doubt), min(high, z + doubt))
                 ]
             except np.linalg.LinAlgError:
                 return None
-            pixel_term = max(float(np.hypot(*(np.array(p) - base))) for p in shifts)
             height_term = max(float(np.hypot(*(np.array(p) - base))) for p in heights)
             found.append(math.hypot(pixel_term, height_term))
         return np.array(found)
+
+    def _pixel_spread(self, view: View, z: float, base: NDArray[np.float64]) -> float:
+        """How far ``pixel_noise_px`` moves ``view``'s floor point at height ``z`` (``base``),
+        across the image or down it, whichever is further."""
+        assert self.model is not None
+        assert self.settings.pixel_noise_px is not None
+        noise = self.settings.pixel_noise_px
+        u, v = view.pixel
+        return max(
+            float(np.hypot(*(np.array(self.model.floor_at_height(shifted, z)) - base)))
+            for shifted in (
+                replace(view, pixel=(u + noise, v)),
+                replace(view, pixel=(u, v + noise)),
+            )
+        )
 
     def _make_way(self, time: datetime, placed_x: Mapping[str, float]) -> _Way | None:
         """Whether every rail's cranes can be in their x order, neighbours at least
