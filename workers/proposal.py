@@ -36,6 +36,17 @@ longer than ``max_gap_s`` and its next fix is a ``single_view`` one further than
 
 A suspended run closes at most ``max_occlusion_s`` late, and only when it ended hidden.
 
+Passages (``passages=True``; the pipeline's reach-in rule asks for them): a crane can also go in
+unseen and come out unseen. At the twin's press, seen only by the far camera, a crane driving in
+from where it parks drops out of sight metres before the press and is back in sight metres after
+it, still driving; no run holds its hidden stretch. So where a run ends (or a suspended one is
+finalized) because its crane reappeared further than ``reappear_mm`` from where it vanished,
+after longer than ``max_gap_s`` and within ``max_occlusion_s``, the tracker also returns that
+hidden stretch as a proposal of its own, marked ``passage``: two fixes, the last before and the
+first after, hidden between them. It is no stand by eq. 4; what it may be is for the caller to
+say (the pipeline's reach-in rule takes it where one of its ends stands before a region a crane
+reaches into).
+
 Eq. 4 is applied to each crane's smoothed track, not to its raw fixes: each fix's point is the
 median, in x and in y, of the crane's last ``smoothing_fixes`` (``SMOOTHING_FIXES``) seen fixes.
 Every test above (the step against theta, reappearing, suspending) compares those points; the
@@ -103,6 +114,9 @@ class Proposal:
     outliers: tuple[datetime, ...] = ()
     """Times of fixes left out: seen far away while the crane was hidden, before it came back
     (module docstring). Nothing of the crane was seen at those times."""
+    passage: bool = False
+    """A hidden stretch between two places, not a stand (module docstring, passages): its fixes
+    are the last before and the first after, and ``hidden`` is the stretch between them."""
 
     @property
     def longest_hidden(self) -> tuple[datetime, datetime] | None:
@@ -147,6 +161,8 @@ class _Suspended:
     run: _Run
     tentative: _Run
     """The fixes elsewhere since, as a run of their own."""
+    elsewhere: _Fix
+    """The first of them (the first after the crane vanished)."""
     closed: list[Proposal] = field(default_factory=list)
     """Tentative runs already ended: proposals only if the crane really left."""
 
@@ -166,6 +182,7 @@ class ProposalTracker:
         max_occlusion_s: float = MAX_OCCLUSION_S,
         reappear_mm: float = REAPPEAR_MM,
         smoothing_fixes: int = SMOOTHING_FIXES,
+        passages: bool = False,
     ) -> None:
         if not theta_mm > 0:
             raise ValueError(f"theta must be positive, got {theta_mm}")
@@ -183,6 +200,7 @@ class ProposalTracker:
         self.max_occlusion_s = max(max_occlusion_s, max_gap_s)
         self.reappear_mm = reappear_mm
         self.smoothing_fixes = smoothing_fixes
+        self.passages = passages
         self._recent: dict[str, deque[CranePosition]] = {}
         self._runs: dict[str, _Run] = {}
         self._suspended: dict[str, _Suspended] = {}
@@ -208,15 +226,14 @@ class ProposalTracker:
             self._runs[crane] = _Run([fix])
             return ()
         if self._suspends(run, fix):
-            self._suspended[crane] = _Suspended(run, _Run([fix]))
+            self._suspended[crane] = _Suspended(run, _Run([fix]), fix)
             del self._runs[crane]
             return ()
         closed = self._extend(run, fix)
         if closed is None:
             return ()
         self._runs[crane] = _Run([fix])
-        finished = _finished(crane, closed)
-        return () if finished is None else (finished,)
+        return _present(_finished(crane, closed), self._passage(crane, closed.last, fix))
 
     def _smoothed(self, position: CranePosition) -> _Fix:
         """``position`` with the crane's point for eq. 4 (module docstring)."""
@@ -275,8 +292,34 @@ class ProposalTracker:
         # it really left: the run it vanished from is over
         del self._suspended[crane]
         self._runs[crane] = suspended.tentative
-        first = _finished(crane, suspended.run)
-        return tuple(p for p in (first, *suspended.closed) if p is not None)
+        return self._left(crane, suspended)
+
+    def _left(self, crane: str, suspended: _Suspended) -> tuple[Proposal, ...]:
+        """The proposals of a suspended run whose crane really left: the run, the passage from
+        where it vanished to where it was seen next, and the tentative runs ended meanwhile."""
+        vanished = suspended.run.last
+        return _present(
+            _finished(crane, suspended.run),
+            self._passage(crane, vanished, suspended.elsewhere),
+            *suspended.closed,
+        )
+
+    def _passage(self, crane: str, vanished: _Fix, reappeared: _Fix) -> Proposal | None:
+        """The hidden stretch between two places, if passages are asked for and the crane was
+        hidden long enough for one (module docstring, passages)."""
+        gap = (reappeared.time - vanished.time).total_seconds()
+        if not self.passages or not self.max_gap_s < gap <= self.max_occlusion_s:
+            return None
+        if _distance(vanished, reappeared) <= self.reappear_mm:
+            return None
+        return Proposal(
+            crane,
+            vanished.time,
+            reappeared.time,
+            (vanished.raw, reappeared.raw),
+            ((vanished.time, reappeared.time),),
+            passage=True,
+        )
 
     def open_run(self, crane: str) -> Proposal | None:
         """The crane's run still growing (two fixes or more), as a proposal so far; while it is
@@ -295,8 +338,7 @@ class ProposalTracker:
         for crane in sorted(set(self._runs) | set(self._suspended)):
             suspended = self._suspended.get(crane)
             if suspended is not None:
-                closed.append(_finished(crane, suspended.run))
-                closed.extend(suspended.closed)
+                closed.extend(self._left(crane, suspended))
                 closed.append(_finished(crane, suspended.tentative))
             else:
                 closed.append(_finished(crane, self._runs[crane]))
@@ -308,6 +350,10 @@ class ProposalTracker:
 
 def _distance(a: _Fix, b: _Fix) -> float:
     return math.hypot(a.x - b.x, a.y - b.y)
+
+
+def _present(*proposals: Proposal | None) -> tuple[Proposal, ...]:
+    return tuple(p for p in proposals if p is not None)
 
 
 def _finished(crane: str, run: _Run) -> Proposal | None:

@@ -39,9 +39,22 @@ def fix(
     )
 
 
-def eq4(**settings: float) -> ProposalTracker:
+def eq4(
+    *,
+    max_gap_s: float = MAX_GAP_S,
+    max_occlusion_s: float = MAX_OCCLUSION_S,
+    reappear_mm: float = REAPPEAR_MM,
+    passages: bool = False,
+) -> ProposalTracker:
     """A tracker testing the raw fixes, as the paper's eq. 4 does (no smoothing)."""
-    return ProposalTracker(THETA, smoothing_fixes=1, **settings)
+    return ProposalTracker(
+        THETA,
+        max_gap_s=max_gap_s,
+        max_occlusion_s=max_occlusion_s,
+        reappear_mm=reappear_mm,
+        smoothing_fixes=1,
+        passages=passages,
+    )
 
 
 def test_a_stop_between_two_moves_is_one_proposal_finalized_by_the_first_move() -> None:
@@ -262,6 +275,56 @@ def test_the_end_of_the_stream_closes_a_suspended_run_and_what_was_seen_elsewher
         (T0 + timedelta(seconds=20), T0 + timedelta(seconds=21)),
     ]
     assert tracker.open_run("crane-1") is None
+
+
+# --- passages -------------------------------------------------------------------------------
+
+
+def drive_in_and_out_unseen(tracker: ProposalTracker) -> None:
+    """A crane drives towards the press, drops out of sight 5 m before it, handles there unseen
+    and comes back in sight at the press's front, driving off along the rails."""
+    for t, y in enumerate([9000, 10000, 11000]):
+        tracker.update(fix(t, 60000, y, quality="single_view"))
+
+
+def test_a_crane_unseen_going_in_and_coming_out_leaves_a_passage_between_the_two() -> None:
+    tracker = eq4(passages=True)
+    drive_in_and_out_unseen(tracker)
+    closed = list(tracker.update(fix(45, 60000, 15800, quality="single_view")))
+    closed += tracker.update(fix(46, 58000, 15800, quality="single_view"))
+    closed += tracker.update(fix(47, 56000, 15800))  # two views: it really left
+    closed += tracker.close_all()
+    passages = [p for p in closed if p.passage]
+    assert [p.passage for p in closed].count(True) == 1
+    (passage,) = passages
+    assert (passage.start, passage.end) == (T0 + timedelta(seconds=2), T0 + timedelta(seconds=45))
+    assert [(f.x, f.y) for f in passage.fixes] == [(60000, 11000), (60000, 15800)]
+    assert passage.hidden == ((passage.start, passage.end),)
+    assert all(not p.hidden for p in closed if not p.passage), "the stands around it hid nothing"
+
+
+def test_passages_are_asked_for_and_need_a_hidden_stretch_between_two_places() -> None:
+    unasked = eq4()
+    drive_in_and_out_unseen(unasked)
+    unasked.update(fix(45, 60000, 15800))
+    assert not any(p.passage for p in unasked.close_all())
+
+    def passages_of(*fixes: CranePosition) -> list[bool]:
+        tracker = eq4(passages=True)
+        drive_in_and_out_unseen(tracker)
+        out = [p for f in fixes for p in tracker.update(f)] + tracker.close_all()
+        return [p.passage for p in out if p.passage]
+
+    assert passages_of(fix(45, 60000, 15800)) == [True], "multi-view back: a passage"
+    one_view = fix(45, 60000, 15800, quality="single_view")
+    assert passages_of(one_view) == [True], "one view back, then the stream ends: a passage"
+    assert passages_of(fix(8, 60000, 15800)) == [], "seen again within max_gap_s: a move"
+    late = 2 + MAX_OCCLUSION_S + 1
+    assert passages_of(fix(late, 60000, 15800)) == [], "away longer than an occlusion"
+    near = 11000 + REAPPEAR_MM
+    assert passages_of(fix(45, 60000, near)) == [], "back where it vanished: one hidden stand"
+    # seen far off by one view, then back where it vanished: that sighting was not the crane
+    assert passages_of(fix(20, 30000, 8000, quality="single_view"), fix(40, 60000, 11200)) == []
 
 
 # --- the smoothed track -------------------------------------------------------------------
