@@ -69,6 +69,24 @@ camera placed it before a region that another camera frames and that camera neve
 the nearest other region's front within ``thresholds.reach_in_slide_mm`` whose framing cameras
 all saw it (``stand_place``).
 
+Passages: a crane may also be seen neither going in nor coming out. At the twin's press, which
+only the far camera c1 sees, a crane driving in from where it parks drops out of sight metres
+before the press and comes back in sight leaving it, so no stand holds its hidden stretch; on
+the validation day of seed 1004 two press grasps were lost so, and the next reach-in of each
+crane, taking it for empty, became a grasp too. With the reach-in rule on, the proposal tracker
+also returns such hidden stretches between two places (``Proposal.passage``, 10 s to
+``max_occlusion_s`` unseen). A passage is a reach-in where the crane came back in sight before a
+region it reaches into (``passage_stand``), if its hidden stretch is within the reach-in window;
+its handling is the crane's load's alone (no clip shows it), and nothing before the crane's
+first primitive. The stand the crane makes where it came back in sight is the end of the same
+visit: it does not emit that handling again (on seed 1003 its clip, which saw the crane come
+out of the press, called it the release the passage had already emitted). Where it vanished
+says less: the lane before the furnaces is where cranes
+drive, so a crane last seen there is before some furnace whether it stopped or drove on. On
+seed 1004 the two passages that came back in sight in the middle of the yard were taken, at
+first, where they had vanished; both were placed at the wrong furnace (5 and 16 m off). A
+passage elsewhere is nothing: a crane driving unseen through the yard handles nothing.
+
 Streaming recognition (issue 5 item 1; off unless ``StreamingSettings`` are given): while a
 crane's proposal is open and has at least ``min_fixes`` fixes, its interval so far is classified
 every ``every_fixes`` fixes; the fact is emitted as soon as the decision is a grasp or a release
@@ -289,6 +307,9 @@ class PipelineCounts:
     """Closed proposals shorter than the site's ``min_handling_s``: not classified."""
     reached_in: int = 0
     """Facts the reach-in rule decided (``thresholds.reach_in_min_s``), clip or none."""
+    passages: int = 0
+    """Of those, facts of passages (``Proposal.passage``): the crane was seen neither going in
+    nor coming out. Passages are not counted in ``proposals``."""
     facts: int = 0
     streaming_checks: int = 0
     streamed: int = 0
@@ -536,8 +557,23 @@ def stand_place(
 
 
 def _going_in(fixes: Sequence[CranePosition], hidden: tuple[datetime, datetime]) -> CranePosition:
-    """The crane's last fix before its hidden stretch."""
-    return max((f for f in fixes if f.time <= hidden[0]), key=lambda f: f.time)
+    """The crane's last fix before its hidden stretch; for a passage's stand, seen only coming
+    out (``passage_stand``), its first fix after."""
+    before = [f for f in fixes if f.time <= hidden[0]]
+    if not before:
+        return min(fixes, key=lambda f: f.time)
+    return max(before, key=lambda f: f.time)
+
+
+def passage_stand(site: Site, passage: Proposal) -> Proposal | None:
+    """The stand a passage (``Proposal.passage``) may have hidden (module docstring, passages):
+    at its end, where the crane came back in sight, if that stands before a region a crane
+    reaches into (``Site.reached_into``); else None. The stand is that one fix, hidden for the
+    passage's stretch."""
+    reappeared = passage.fixes[-1]
+    if site.reached_into(reappeared.x, reappeared.y) is None:
+        return None
+    return Proposal(passage.crane, passage.start, passage.end, (reappeared,), passage.hidden)
 
 
 def reach_in_decision(
@@ -620,7 +656,9 @@ class SitePipeline:
     def __post_init__(self) -> None:
         thresholds = self.site.thresholds
         self.proposals = ProposalTracker(
-            thresholds.theta_mm, smoothing_fixes=thresholds.stillness_median_fixes
+            thresholds.theta_mm,
+            smoothing_fixes=thresholds.stillness_median_fixes,
+            passages=thresholds.reach_in_min_s is not None,
         )
         self.crops = CropBuffer(self.buffer_frames)
         self._last_fix: dict[str, datetime] = {}
@@ -630,6 +668,9 @@ class SitePipeline:
         self._latest: dict[str, ActivityObserved] = {}
         """Per crane, its latest emitted primitive: its own idea of the load (the reach-in
         rule), and what the store must have folded before its word counts."""
+        self._visits: dict[str, tuple[datetime, str]] = {}
+        """Per crane, where its latest passage fact's visit ended (the passage's end, where the
+        crane came back in sight) and what it handled there."""
         self._last_time: datetime | None = None
         self._frames: Mapping[str, NDArray[np.uint8]] = {}
         """The latest step's frames: a fact's keyframes show its camera's frame as decided."""
@@ -702,6 +743,8 @@ class SitePipeline:
     # ----------------------------------------------------------------------------------------
 
     def _closed(self, proposal: Proposal, now: datetime, began: float) -> Decision | None:
+        if proposal.passage:
+            return self._passed(proposal, now, began)
         self.counts.proposals += 1
         streamed = self._streamed.pop(proposal.crane, None)
         if streamed is not None and streamed.start == proposal.start and streamed.emitted:
@@ -723,6 +766,22 @@ class SitePipeline:
         if reached_in:
             self.counts.reached_in += 1
         return self._emit(proposal, decision, cameras, now, began, clip_s, classification_s, False)
+
+    def _passed(self, passage: Proposal, now: datetime, began: float) -> Decision | None:
+        """A passage's fact, if the reach-in rule takes its stand (module docstring, passages):
+        by the crane's load alone, as nothing of the crane was seen while it handled."""
+        stand = passage_stand(self.site, passage)
+        if stand is None or not self._reached_in(stand):
+            return None
+        decision = reach_in_decision(self._load(stand.crane), None, by_clip=False)
+        if decision is None:
+            return None  # no load known yet: a passage is no evidence of which handling
+        record = self._emit(stand, decision, (), now, began, 0.0, 0.0, False)
+        if record is not None:
+            self.counts.passages += 1
+            self.counts.reached_in += 1
+            self._visits[stand.crane] = (passage.end, decision.activity)
+        return record
 
     def _decide(
         self,
@@ -885,6 +944,10 @@ class SitePipeline:
         classification_s: float,
         streaming: bool,
     ) -> Decision | None:
+        visit = self._visits.get(proposal.crane)
+        if visit is not None and visit == (proposal.start, decision.activity):
+            # the stand it made coming back in sight is the end of that passage's visit
+            return None
         fact = observed_fact(
             self.site, proposal.crane, proposal.fixes, decision, proposal.longest_hidden
         )

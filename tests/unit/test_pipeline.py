@@ -650,6 +650,61 @@ def test_a_loaded_crane_hidden_before_a_furnace_released_there_though_its_clips_
     assert [f.activity for f, _ in plain.facts if isinstance(f, ActivityObserved)] == ["grasp"]
 
 
+def test_a_crane_seen_neither_going_in_nor_coming_out_handled_where_it_came_back_in_sight() -> None:
+    # the grasp in the yard (2-11 s); then out of sight from 14 s, still driving, and back in
+    # sight at 50 s before furnace-3, where it stands to 57 s and drives off: no stand held the
+    # hidden stretch, 13 s to 50 s, so the passage between them is the reach-in
+    script = route([(range(2, 12), YARD), (range(50, 58), BEFORE_FURNACE_3)], 62, range(14, 50))
+    pipeline, sink, _, _ = run(script, ScriptedClassifier(script=[GRASPED, NOTHING]), site=REACH_IN)
+    facts = [f for f, _ in sink.facts if isinstance(f, ActivityObserved)]
+    assert [f.activity for f in facts] == ["grasp", "release"]
+    release = facts[1]
+    assert release.time == at(31) + timedelta(milliseconds=500)  # the stretch's middle
+    region = REACH_IN.region_at(release.x, release.y)
+    assert region is not None
+    assert region.name == "furnace-3"
+    assert release.confidence is None, "no clip of it: the load alone decided"
+    assert (pipeline.counts.passages, pipeline.counts.reached_in) == (1, 1)
+    # without the reach-in rule, or hidden too briefly to reach in, a passage is nothing
+    _, plain, _, _ = run(script, ScriptedClassifier(script=[GRASPED, NOTHING]), site=SITE)
+    assert [f.activity for f, _ in plain.facts if isinstance(f, ActivityObserved)] == ["grasp"]
+    brief = route([(range(2, 12), YARD), (range(50, 58), BEFORE_FURNACE_3)], 62, range(36, 50))
+    _, short, _, _ = run(brief, ScriptedClassifier(script=[GRASPED, NOTHING]), site=REACH_IN)
+    assert [f.activity for f, _ in short.facts if isinstance(f, ActivityObserved)] == ["grasp"]
+
+
+def test_the_stand_where_a_passage_came_back_in_sight_does_not_repeat_its_handling() -> None:
+    script = route([(range(2, 12), YARD), (range(50, 58), BEFORE_FURNACE_3)], 62, range(14, 50))
+    released = (0.05, 0.9, 0.05)  # its clip saw the crane come out, and calls it a release
+    classifier = ScriptedClassifier(script=[GRASPED, released])
+    _, sink, _, _ = run(script, classifier, site=REACH_IN)
+    assert len(classifier.calls) == 2
+    facts = [f for f, _ in sink.facts if isinstance(f, ActivityObserved)]
+    assert [f.activity for f in facts] == ["grasp", "release"]
+    assert facts[1].confidence is None, "the passage's release, not the stand's"
+    # a stand that shows another handling there is emitted
+    regrasped = ScriptedClassifier(script=[GRASPED, GRASPED])
+    _, sink, _, _ = run(script, regrasped, site=REACH_IN)
+    activities = [f.activity for f, _ in sink.facts if isinstance(f, ActivityObserved)]
+    assert activities == ["grasp", "release", "grasp"]
+
+
+def test_a_passage_that_comes_back_in_sight_in_the_yard_is_no_handling() -> None:
+    far_yard = (40_000.0, 8_000.0)
+    through_the_yard = route([(range(2, 12), YARD), (range(50, 58), far_yard)], 62, range(14, 50))
+    # last seen before furnace-3 says less: the lane before the furnaces is where cranes drive
+    from_the_lane = route(
+        [(range(2, 12), YARD), (range(14, 17), BEFORE_FURNACE_3), (range(50, 58), far_yard)],
+        62,
+        range(17, 50),
+    )
+    for script in (through_the_yard, from_the_lane):
+        classifier = ScriptedClassifier(script=[GRASPED, NOTHING, NOTHING])
+        pipeline, sink, _, _ = run(script, classifier, site=REACH_IN)
+        assert [f.activity for f, _ in sink.facts if isinstance(f, ActivityObserved)] == ["grasp"]
+        assert pipeline.counts.passages == 0
+
+
 @dataclass
 class ToldLoads:
     """The store's answer to every question about a crane's load, and the questions asked."""
