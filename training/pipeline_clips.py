@@ -126,6 +126,7 @@ def extract_pipeline_clips(
         _Unclassified(),
         CollectingSink(),
         keep_evidence=False,
+        reach_ins_on_return=False,  # every stand's whole clip, cut when it closes
         crop_size=STORED_SIZE,
         crop_side_factor=STORED_SIDE_FACTOR,
     )

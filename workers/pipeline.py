@@ -87,16 +87,24 @@ seed 1004 the two passages that came back in sight in the middle of the yard wer
 first, where they had vanished; both were placed at the wrong furnace (5 and 16 m off). A
 passage elsewhere is nothing: a crane driving unseen through the yard handles nothing.
 
+Reach-ins on return (``reach_ins_on_return``, on by default): a stand the reach-in rule decides
+by the crane's load is decided once the crane is back in sight after its hidden stretch
+(``RETURN_FIXES`` fixes). The load needs
+no more of the stand, and the crane may stand a while before it drives off. There the clip so
+far gives the fact its confidence but does not decide (it has not seen the crane come out);
+before the crane's first primitive, no load is known, so nothing is classified then and the
+stand's close decides. Nor is it decided there where the clip so far calls it the other
+handling (its likeliest label): at the close, a clip sure of a handling (``SURE_HANDLING``)
+overrides a load that an earlier mistake has turned. On the validation day of seed 1003 a
+furnace release whose crane the load took for empty was lost when the return decided; its clip
+there was 0.68 for a release, and its whole clip at the close 0.98. A stand decided on the
+return is not decided again when it closes.
+
 Streaming recognition (issue 5 item 1; off unless ``StreamingSettings`` are given): while a
 crane's proposal is open and has at least ``min_fixes`` fixes, its interval so far is classified
 every ``every_fixes`` fixes; the fact is emitted as soon as the decision is a grasp or a release
 with probability at least ``threshold`` and the same label held for ``agreeing_checks``
-consecutive checks. That proposal is then not classified again when it closes. A stand the
-reach-in rule decides by the crane's load is decided at the crane's first fix after its hidden
-stretch: the load needs no more of the stand, and the crane may stand a while before it drives
-off. There the clip so far gives the fact its confidence but does not decide (it has not seen
-the crane come out); before the crane's first primitive, no load is known, so nothing is
-classified then and the stand's close decides.
+consecutive checks. That proposal is then not classified again when it closes.
 
 Latency is kept "as if read at real pace": each emitted fact carries a ``Decision`` whose
 ``decided_at`` is the time of the frame whose step decided it plus the wall seconds that step
@@ -157,6 +165,11 @@ t_act. With fewer, the other fixes' heights are the last measured one held, the 
 lowest band is the whole stand, and its peak is wherever the crane stood densest: on the twin's
 validation days (paper, seeds 1001 and 1003) eq. 5 put the 4 grasps seen by one camera role
 only 21-35 s off, the 8 handlings with heights 0-10 s."""
+RETURN_FIXES = 2
+"""How many fixes after its hidden stretch show that a crane that reached in is back. One is
+not enough at the twin's press: its far camera c1 saw a crane once in the middle of a grasp
+there (seed 1003, 07:29:39), and the stretch before that sighting was taken for the reach-in,
+20 s before the grasp."""
 LOWERED_FIXES = 3
 """How many multi-view fixes at or below the site's handling height show that the gripper came
 down (the handling gate). The gripper stays low for many seconds of a grasp or a release: on
@@ -208,6 +221,7 @@ class Decision:
     clip_s: float
     classification_s: float
     streaming: bool
+    """Decided before its stand closed: on a reach-in's return, or by streaming recognition."""
     evidence: tuple[EvidenceImage, ...] = ()
     """The keyframes of the views classified (``workers.evidence``), when the pipeline keeps
     evidence."""
@@ -313,7 +327,8 @@ class PipelineCounts:
     facts: int = 0
     streaming_checks: int = 0
     streamed: int = 0
-    """Facts emitted by streaming recognition, before their proposal closed."""
+    """Facts emitted before their proposal closed: reach-ins decided on the crane's return, and
+    streaming recognition's."""
 
     def to_json(self) -> dict[str, int]:
         return dict(vars(self))
@@ -606,6 +621,24 @@ def reach_in_decision(
     return ActivityDecision(activity, handling, classified.probabilities, classified.views)
 
 
+def _back_in_sight(run: Proposal) -> bool:
+    """Whether the crane has been seen ``RETURN_FIXES`` times since its run's longest hidden
+    stretch so far (module docstring, reach-ins on return)."""
+    hidden = run.longest_hidden
+    assert hidden is not None
+    return sum(1 for f in run.fixes if f.time >= hidden[1]) >= RETURN_FIXES
+
+
+def _leans_against(decision: ActivityDecision) -> bool:
+    """Whether the clip behind a load's ``decision`` calls it the other handling: that is the
+    likeliest of its three labels."""
+    p = decision.probabilities
+    if not p:
+        return False
+    other = "release" if decision.activity == "grasp" else "grasp"
+    return max(p, key=lambda label: p[label]) == other
+
+
 @dataclass
 class _Streamed:
     """Streaming state of one crane's open run (identified by its start)."""
@@ -636,6 +669,9 @@ class SitePipeline:
     classifier: ActivityClassifier
     sink: PipelineSink
     streaming: StreamingSettings | None = None
+    reach_ins_on_return: bool = True
+    """Decide a stand the reach-in rule takes by the crane's load when the crane comes back in
+    sight, not when it drives off (module docstring, reach-ins on return)."""
     min_view_frames: int = MIN_VIEW_FRAMES
     buffer_frames: int = BUFFER_FRAMES
     seconds: PipelineSeconds = field(default_factory=PipelineSeconds)
@@ -718,7 +754,7 @@ class SitePipeline:
         seconds.proposal += time.perf_counter() - mark
 
         decisions = [d for p in closed if (d := self._closed(p, time_, began)) is not None]
-        if self.streaming is not None:
+        if self.streaming is not None or self.reach_ins_on_return:
             # Streaming waits for the gripper to come down: a run that has not been low yet is
             # not handling so far.
             decisions.extend(
@@ -821,8 +857,8 @@ class SitePipeline:
         return None if latest is None else latest.activity == "grasp"
 
     def _stream(self, crane: str, now: datetime, began: float) -> Decision | None:
-        settings = self.streaming
-        assert settings is not None
+        """The crane's open run decided before it closes, if it can be: a reach-in on the
+        crane's return (``reach_ins_on_return``), else streaming recognition (``streaming``)."""
         run = self.proposals.open_run(crane)
         if run is None:
             return None
@@ -831,12 +867,18 @@ class SitePipeline:
             state = self._streamed[crane] = _Streamed(run.start)
         if state.emitted:
             return None
-        if not state.reach_in_checked and self._reached_in(run):
+        if (
+            self.reach_ins_on_return
+            and not state.reach_in_checked
+            and self._reached_in(run)
+            and _back_in_sight(run)
+        ):
             # Back in sight after reaching in: the load's answer needs nothing more from the
             # stand, and waiting for the crane to drive off only delays it. The clip so far
             # shows the crane going in, not coming out with or without the piece: on the
             # validation day (paper, seed 1003) it was sure of the wrong handling at a furnace
-            # grasp, whose whole clip was sure of the right one. So it does not decide here.
+            # grasp, whose whole clip was sure of the right one. So it does not decide here;
+            # but where it calls it the other handling, the close, with the whole clip, does.
             state.reach_in_checked = True
             load = self._load(crane)
             if load is None:
@@ -845,10 +887,15 @@ class SitePipeline:
                 run, True, by_clip=False, load=load
             )
             assert decision is not None  # the load is known: it decides
+            if _leans_against(decision):
+                return None
             state.emitted = True
             self.counts.reached_in += 1
             self.counts.streamed += 1
             return self._emit(run, decision, cameras, now, began, clip_s, classification_s, True)
+        settings = self.streaming
+        if settings is None:
+            return None
         count = len(run.fixes)
         if count < settings.min_fixes or self._brief(run) or not self._lowered(run):
             return None

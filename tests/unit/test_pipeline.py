@@ -190,10 +190,18 @@ def run(
     streaming: StreamingSettings | None = None,
     finish: bool = False,
     site: Site = SITE,
+    reach_ins_on_return: bool = True,
 ) -> tuple[SitePipeline, CollectingSink, FakeClassifier, list[Decision]]:
     classifier = classifier or FakeClassifier()
     sink = CollectingSink()
-    pipeline = SitePipeline(site, ScriptedFront(script), classifier, sink, streaming)
+    pipeline = SitePipeline(
+        site,
+        ScriptedFront(script),
+        classifier,
+        sink,
+        streaming,
+        reach_ins_on_return=reach_ins_on_return,
+    )
     decided: list[Decision] = []
     for k in range(len(script)):
         frames = {c: image(c, k) for c in ("c1", "c2", "c3")}
@@ -732,7 +740,7 @@ def test_a_reach_in_follows_the_load_the_store_gives_over_the_pipelines_own() ->
 
     corrected = ToldLoads(False)
     assert reach_in_with(corrected) == ["grasp", "grasp"]
-    # asked once, at the stand's close, naming the pipeline's own grasp as what it must know
+    # asked once, at the crane's return, naming the pipeline's own grasp as what it must know
     (asked,) = corrected.asked
     assert asked[0] == "crane-1"
     assert asked[2] is not None
@@ -784,7 +792,9 @@ def test_an_empty_crane_hidden_before_a_furnace_grasps_there_though_its_clips_sa
         range(25, 50),
     )
     unsure = (0.3, 0.6, 0.1)
-    classifier = ScriptedClassifier(script=[released, unsure, released])
+    # the clip at the crane's return leans to a release too, so the close decides, by its whole
+    # clip, which is no surer
+    classifier = ScriptedClassifier(script=[released, unsure, unsure, released])
     _, sink, _, _ = run(script, classifier, site=REACH_IN)
     # released in the yard, so empty at the furnace: a grasp; then loaded, so the yard's clips
     # saying release are right
@@ -853,15 +863,24 @@ def test_the_reach_in_window_must_be_a_window() -> None:
     assert Thresholds.model_validate({**thresholds, "reach_in_min_s": 18.0}).reach_in_max_s is None
 
 
-def test_a_reach_in_clip_sure_of_its_handling_decides_over_the_load() -> None:
+def test_a_reach_in_decided_at_its_close_follows_a_clip_sure_of_a_handling_over_the_load() -> None:
     # a false grasp in the yard leaves the crane "loaded"; the furnace's clip is sure of a grasp
     sure = (0.95, 0.03, 0.02)
     classifier = ScriptedClassifier(script=[GRASPED, sure])
-    _, sink, _, _ = run(grasp_then_reach_in(range(25, 50)), classifier, site=REACH_IN)
+    script = grasp_then_reach_in(range(25, 50))
+    _, sink, _, _ = run(script, classifier, site=REACH_IN, reach_ins_on_return=False)
     _, grasp = (fact for fact, _ in sink.facts)
     assert isinstance(grasp, ActivityObserved)
     assert grasp.activity == "grasp"
     assert grasp.confidence == pytest.approx(0.95)
+    # by default the crane's return would decide, but its clip so far says grasp too: the
+    # close decides as above
+    on_return = ScriptedClassifier(script=[GRASPED, sure, sure])
+    _, returned, _, _ = run(script, on_return, site=REACH_IN)
+    _, (again, decision) = returned.facts
+    assert again == grasp
+    assert not decision.streaming
+    assert len(on_return.calls) == 3
 
 
 @pytest.mark.parametrize(
@@ -968,9 +987,10 @@ reach-in rule streams."""
 
 def test_streaming_decides_a_reach_in_by_the_load_when_the_crane_comes_back() -> None:
     # A grasp in the yard, then before furnace-3 from 18 s to 57 s, hidden from 25 s to 49 s.
-    # The clip so far is sure of a grasp: it saw the crane go in, not come out.
-    sure_grasp = (0.95, 0.03, 0.02)
-    classifier = ScriptedClassifier(script=[GRASPED, sure_grasp])
+    # The clip so far makes a grasp likelier than a release: it saw the crane go in, not come
+    # out, and calls it neither.
+    so_far = (0.3, 0.2, 0.5)
+    classifier = ScriptedClassifier(script=[GRASPED, so_far])
     script = grasp_then_reach_in(range(25, 50))
     pipeline, sink, _, decided = run(
         script, classifier, streaming=REACH_IN_STREAMING, site=REACH_IN
@@ -978,22 +998,46 @@ def test_streaming_decides_a_reach_in_by_the_load_when_the_crane_comes_back() ->
     _, (release, decision) = sink.facts
     assert isinstance(release, ActivityObserved)
     assert release.activity == "release"  # loaded: the load decides, not the clip
-    assert release.confidence == pytest.approx(0.95 + 0.03)  # the clip's handling
+    assert release.confidence == pytest.approx(0.3 + 0.2)  # the clip's handling
     assert release.time == at(37)  # the middle of the hidden stretch, as at the close
     assert decision.streaming
-    assert decision.closed_at == at(50)  # its first fix after the hidden stretch
+    assert decision.closed_at == at(51)  # its second fix after the hidden stretch
     assert decided[-1] == decision  # and nothing more when the stand closed at 58 s
     assert len(classifier.calls) == 2
     assert pipeline.counts.reached_in == 1
     assert pipeline.counts.streamed == 1
-    # Without streaming the same stand is decided when the crane drives off, by its whole
-    # clip, here as sure of a grasp as the partial one.
-    _, plain, _, _ = run(script, ScriptedClassifier(script=[GRASPED, sure_grasp]), site=REACH_IN)
-    _, (closed_fact, closed) = plain.facts
+    # Without streaming it is decided so all the same (reach-ins on return)
+    _, plain, _, _ = run(script, ScriptedClassifier(script=[GRASPED, so_far]), site=REACH_IN)
+    _, (returned, returned_at) = plain.facts
+    assert (returned, returned_at.closed_at) == (release, at(51))
+    # Decided at the close instead, the same stand waits for the crane to drive off, and its
+    # whole clip, here sure of a grasp, decides.
+    sure_grasp = (0.95, 0.03, 0.02)
+    _, closing, _, _ = run(
+        script,
+        ScriptedClassifier(script=[GRASPED, sure_grasp]),
+        site=REACH_IN,
+        reach_ins_on_return=False,
+    )
+    _, (closed_fact, closed) = closing.facts
     assert not closed.streaming
     assert closed.closed_at == at(58)
     assert isinstance(closed_fact, ActivityObserved)
     assert closed_fact.activity == "grasp"
+
+
+def test_one_sighting_in_the_middle_of_a_reach_in_is_not_the_crane_coming_back() -> None:
+    # hidden from 20 s to 69 s but for one far sighting at 40 s; back in sight from 70 s
+    first = grasp_then_reach_in(range(20, 40), stand=range(18, 78))
+    second = grasp_then_reach_in(range(41, 70), stand=range(18, 78))
+    script = [first[k] if k <= 40 else second[k] for k in range(len(first))]
+    classifier = ScriptedClassifier(script=[GRASPED, NOTHING])
+    _, sink, _, _ = run(script, classifier, site=REACH_IN)
+    _, (release, decision) = sink.facts
+    assert isinstance(release, ActivityObserved)
+    assert release.activity == "release"
+    assert release.time == at(55)  # the middle of the longer stretch, 40 s to 70 s
+    assert decision.closed_at == at(71)
 
 
 def test_a_reach_in_before_the_cranes_first_primitive_is_decided_at_the_close() -> None:
