@@ -4,6 +4,7 @@
     forgetrace sim preview DIR [--count N]
     forgetrace sim localize DIR [--model FILE] [--floor-model M] [--json]
     forgetrace sim evaluate DIR [--model FILE] [--activity-model FILE] [--streaming]
+                                [--reach-ins-at-close]
                                 [--no-corrections] [--operator-delay S] [--json]
                                 [--out FACTS.jsonl] [--trace DIR]
 
@@ -330,6 +331,12 @@ def register_evaluate(commands: Any) -> None:
         help="streaming recognition: classify open proposals and emit once confident and stable",
     )
     parser.add_argument(
+        "--reach-ins-at-close",
+        action="store_true",
+        help="decide a reach-in when its crane drives off, not when it comes back in sight "
+        "(the pipeline before reach-ins on return)",
+    )
+    parser.add_argument(
         "--stream-min-fixes",
         type=positive_int,
         default=8,
@@ -450,6 +457,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
             pose_model=args.model,
             activity_model=args.activity_model,
             streaming=streaming,
+            reach_ins_on_return=not args.reach_ins_at_close,
             tolerances_s=args.tolerances,
             threads=args.threads,
             progress=None if args.quiet else _step_printer(),

@@ -137,6 +137,7 @@ class RunEvaluation:
     wall_s: float
     shop_s: float
     streaming: bool
+    reach_ins_on_return: bool
     corrections: list[CraneRecovered]
     suggestion_checks: list[SuggestionCheck]
     """Per correction, whether the API's suggestions offered it, and at which rank."""
@@ -171,6 +172,7 @@ class RunEvaluation:
         out["latency_breakdown"] = self._breakdown()
         out["pipeline"] = {
             "streaming": self.streaming,
+            "reach_ins_on_return": self.reach_ins_on_return,
             **self.counts.to_json(),
             "rejected_facts": self.rejected,
         }
@@ -284,7 +286,7 @@ class RunEvaluation:
         lines.append(
             f"Pipeline{' (streaming)' if self.streaming else ''}: {counts['positions']} "
             f"positions, {counts['proposals']} proposals, {counts['classified']} classified, "
-            f"{counts['facts']} facts ({counts['streamed']} streamed), "
+            f"{counts['facts']} facts ({counts['streamed']} before their stand closed), "
             f"{counts['rejected_facts']} rejected by the FSM"
         )
         lines.append(f"Events detected: {events['detected']}; truth: {events['truth']}")
@@ -378,6 +380,7 @@ def evaluate_run(
     pose_model: Path = Path("models/pose.onnx"),
     activity_model: Path = Path("models/activity.onnx"),
     streaming: StreamingSettings | None = None,
+    reach_ins_on_return: bool = True,
     tolerances_s: Iterable[float] = DEFAULT_TOLERANCES_S,
     threads: int = 1,
     estimator: PoseEstimator | None = None,
@@ -426,7 +429,14 @@ def evaluate_run(
         raise EvaluateRunError(str(exc)) from exc
 
     sink = CollectingSink()
-    pipeline = SitePipeline(site, FrontEnd(site, estimator), classifier, sink, streaming)
+    pipeline = SitePipeline(
+        site,
+        FrontEnd(site, estimator),
+        classifier,
+        sink,
+        streaming,
+        reach_ins_on_return=reach_ins_on_return,
+    )
     if operator is not None:
         # the operator's corrections reach the pipeline's load as they would through the store
         pipeline.loads = OperatedLoads(
@@ -472,6 +482,7 @@ def evaluate_run(
         wall_s=seconds,
         shop_s=shop_s,
         streaming=streaming is not None,
+        reach_ins_on_return=reach_ins_on_return,
         corrections=made,
         suggestion_checks=checks,
         operator_delay_s=operator_delay_s if operator is not None else None,

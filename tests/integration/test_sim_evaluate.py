@@ -88,6 +88,7 @@ def test_the_pipeline_produced_telemetry_proposals_and_facts(
     report, _ = closing
     counts = report["pipeline"]
     assert counts["streaming"] is False
+    assert counts["reach_ins_on_return"] is True
     assert counts["positions"] > 60
     assert counts["proposals"] >= 1
     assert counts["classified"] >= 1
@@ -182,9 +183,11 @@ def test_streaming_emits_no_fact_twice(
     run_dir = ungated
     argv = ["sim", "evaluate", str(run_dir), "--model", str(POSE_MODEL), "--quiet", "--json"]
     argv += ["--activity-model", str(grasping_model), "--streaming", "--stream-min-fixes", "4"]
-    report = evaluate_json([*argv, "--no-corrections"], capsys)
+    # reach-ins at the close, as before reach-ins on return: streaming alone emits early
+    report = evaluate_json([*argv, "--no-corrections", "--reach-ins-at-close"], capsys)
     counts = report["pipeline"]
     assert counts["streaming"] is True
+    assert counts["reach_ins_on_return"] is False
     assert counts["streaming_checks"] >= 1
     assert counts["streamed"] >= 1
     assert counts["facts"] <= counts["proposals"]
