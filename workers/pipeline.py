@@ -81,16 +81,16 @@ its handling is the crane's load's alone (no clip shows it), and nothing before 
 first primitive. The stand the crane makes where it came back in sight is the end of the same
 visit: it does not emit that handling again (on seed 1003 its clip, which saw the crane come
 out of the press, called it the release the passage had already emitted). Where it vanished
-says less: the lane before the furnaces is where cranes
-drive, so a crane last seen there is before some furnace whether it stopped or drove on. On
-seed 1004 the two passages that came back in sight in the middle of the yard were taken, at
-first, where they had vanished; both were placed at the wrong furnace (5 and 16 m off). A
-passage elsewhere is nothing: a crane driving unseen through the yard handles nothing.
+says less: the lane before the furnaces is where cranes drive, so a crane last seen there is
+before some furnace whether it stopped or drove on. On seed 1004 the two passages that came
+back in sight in the middle of the yard were taken, at first, where they had vanished; both
+were placed at the wrong furnace (5 and 16 m off). A passage elsewhere is nothing: a crane
+driving unseen through the yard handles nothing.
 
 Reach-ins on return (``reach_ins_on_return``, on by default): a stand the reach-in rule decides
 by the crane's load is decided once the crane is back in sight after its hidden stretch
-(``RETURN_FIXES`` fixes). The load needs
-no more of the stand, and the crane may stand a while before it drives off. There the clip so
+(``RETURN_FIXES`` fixes). The load needs no more of the stand, and the crane may stand a while
+before it drives off. There the clip so
 far gives the fact its confidence but does not decide (it has not seen the crane come out);
 before the crane's first primitive, no load is known, so nothing is classified then and the
 stand's close decides. Nor is it decided there where the clip so far calls it the other
@@ -755,10 +755,8 @@ class SitePipeline:
 
         decisions = [d for p in closed if (d := self._closed(p, time_, began)) is not None]
         if self.streaming is not None or self.reach_ins_on_return:
-            # Streaming waits for the gripper to come down: a run that has not been low yet is
-            # not handling so far.
             decisions.extend(
-                d for crane in grown if (d := self._stream(crane, time_, began)) is not None
+                d for crane in grown if (d := self._decide_open(crane, time_, began)) is not None
             )
         for crane, last in self._last_fix.items():
             run = self.proposals.open_run(crane)
@@ -856,7 +854,7 @@ class SitePipeline:
                 return told
         return None if latest is None else latest.activity == "grasp"
 
-    def _stream(self, crane: str, now: datetime, began: float) -> Decision | None:
+    def _decide_open(self, crane: str, now: datetime, began: float) -> Decision | None:
         """The crane's open run decided before it closes, if it can be: a reach-in on the
         crane's return (``reach_ins_on_return``), else streaming recognition (``streaming``)."""
         run = self.proposals.open_run(crane)
@@ -873,29 +871,45 @@ class SitePipeline:
             and self._reached_in(run)
             and _back_in_sight(run)
         ):
-            # Back in sight after reaching in: the load's answer needs nothing more from the
-            # stand, and waiting for the crane to drive off only delays it. The clip so far
-            # shows the crane going in, not coming out with or without the piece: on the
-            # validation day (paper, seed 1003) it was sure of the wrong handling at a furnace
-            # grasp, whose whole clip was sure of the right one. So it does not decide here;
-            # but where it calls it the other handling, the close, with the whole clip, does.
             state.reach_in_checked = True
-            load = self._load(crane)
-            if load is None:
-                return None  # no load yet: the stand's close decides, with its whole clip
-            decision, cameras, clip_s, classification_s = self._decide(
-                run, True, by_clip=False, load=load
-            )
-            assert decision is not None  # the load is known: it decides
-            if _leans_against(decision):
-                return None
-            state.emitted = True
-            self.counts.reached_in += 1
-            self.counts.streamed += 1
-            return self._emit(run, decision, cameras, now, began, clip_s, classification_s, True)
-        settings = self.streaming
-        if settings is None:
+            return self._on_return(run, state, now, began)
+        if self.streaming is None:
             return None
+        return self._stream(run, state, self.streaming, now, began)
+
+    def _on_return(
+        self, run: Proposal, state: _Streamed, now: datetime, began: float
+    ) -> Decision | None:
+        """A reach-in decided by the crane's load, now that it is back in sight (module
+        docstring, reach-ins on return)."""
+        # The clip so far shows the crane going in, not coming out with or without the piece:
+        # on the validation day (paper, seed 1003) it was sure of the wrong handling at a
+        # furnace grasp, whose whole clip was sure of the right one. So it does not decide
+        # here; but where it calls it the other handling, the close, with the whole clip, does.
+        load = self._load(run.crane)
+        if load is None:
+            return None  # no load yet: the stand's close decides, with its whole clip
+        decision, cameras, clip_s, classification_s = self._decide(
+            run, True, by_clip=False, load=load
+        )
+        assert decision is not None  # the load is known: it decides
+        if _leans_against(decision):
+            return None
+        state.emitted = True
+        self.counts.reached_in += 1
+        self.counts.streamed += 1
+        return self._emit(run, decision, cameras, now, began, clip_s, classification_s, True)
+
+    def _stream(
+        self,
+        run: Proposal,
+        state: _Streamed,
+        settings: StreamingSettings,
+        now: datetime,
+        began: float,
+    ) -> Decision | None:
+        """Streaming recognition's check of the open run (module docstring). It waits for the
+        gripper to come down: a run that has not been low yet is not handling so far."""
         count = len(run.fixes)
         if count < settings.min_fixes or self._brief(run) or not self._lowered(run):
             return None
