@@ -385,6 +385,16 @@ class AssociationSettings:
     assumed_height_noise_mm: float | None = None
     """How far a one-view position at ``initial_height_mm`` (no fix yet) may be off; None: the
     floorplan's length (a ray at an assumed height can end anywhere along the yard)."""
+    across_sight_noise_mm: float | None = 500.0
+    """How far a one-view position may be off across its view's line of sight, at least; None:
+    a one-view position is as uncertain across its line of sight as along it. A view places a
+    crane along its line of sight only as well as it knows its height, but across it within
+    its pixel noise: the far camera c2 of the twin's paper shop, looking down the rails from
+    62 m, puts a crane anywhere along metres of x and within half a metre in y. With one noise
+    for both, a jump across the line of sight cost as little as one along it: on the twin's
+    paper-1003 day, the pose model's ghost of crane-2 where it parks (an empty spot, 7 m across
+    c2's line of sight from where c2 had just seen the crane) took the crane's name the one
+    frame c2 missed it, and the crane's furnace release was lost (``CraneLocalizer._sight``)."""
     typical_speed_mm_s: float = 1000.0
     unseen_motion_s: float = 30.0
     """The most of a crane's absence that counts towards how far it may have moved unseen (the
@@ -427,6 +437,15 @@ class AssociationSettings:
     """A crane whose reported x moved at least ``drive_min_mm`` along its rail over its last
     ``drive_window_s`` of reports was driving that way when last seen: unseen, it may make way
     for a neighbour in that direction only (``CraneLocalizer._make_way``)."""
+    coast_s: float | None = 10.0
+    """How long a crane that was driving along its rails when last seen may have driven on
+    unseen at the speed it drove, for the motion cost: anywhere between where it was last
+    reported and where that would have taken it costs as little as standing still (None: the
+    motion cost is from where it was last reported only). Without it, a position pinned across
+    its line of sight (``across_sight_noise_mm``) also pins a crane that drives on out of
+    sight: on the twin's paper-1004 day c1's sighting of crane-2 8 m further down the lane
+    after 7 s unseen was left out (06:20:34). The change of that day's figures is in
+    ``models/activity.md`` (``CraneLocalizer._coasted``)."""
     crossing_heights: bool = True
     """Whether views of one role that face each other may place a crane at the height their
     rays cross, where the hoist has moved far from the held height
@@ -462,6 +481,27 @@ class _Position:
     time: datetime
     noise_mm: float
     """How far from the truth this position may be (multi-view: little; one view: more)."""
+    sight: _Sight | None = None
+    """One view's or views' of one role: less noise across their line of sight."""
+
+
+@dataclass(frozen=True)
+class _Sight:
+    """How a one-view position's noise differs with direction (``across_sight_noise_mm``)."""
+
+    axis: tuple[float, float]
+    """The unit floor direction along which its noise is ``_Position.noise_mm``: its views'
+    line of sight, where the crane's height, unknown, moves it."""
+    across_mm: float
+    """Its noise at right angles to ``axis``."""
+
+    def sigmas(self, along_mm: float, dx: float, dy: float, extra_mm: float) -> float:
+        """How many noises (``along_mm`` along the axis, ``across_mm`` across), each plus
+        ``extra_mm``, a move of (dx, dy) is."""
+        ax, ay = self.axis
+        along = dx * ax + dy * ay
+        across = dy * ax - dx * ay
+        return math.hypot(along / (along_mm + extra_mm), across / (self.across_mm + extra_mm))
 
 
 @dataclass(frozen=True)
@@ -477,6 +517,8 @@ class _Candidate:
     cameras: tuple[str, ...]
     spread_mm: float | None = None
     """One view: how far its floor point moves for the pixel noise and the height's doubt."""
+    sight: _Sight | None = None
+    """One view: how much less it may be off across its line of sight."""
 
 
 @dataclass
@@ -512,6 +554,9 @@ class CraneLocalizer:
                             + motion_cost_mm * distance from its last reported position
                               / (that position's noise + typical_speed_mm_s * time since,
                                  at most unseen_motion_s)
+                              (a one-view position's noise is less across its line of sight,
+                               across_sight_noise_mm; and a crane last seen driving along its
+                               rails may have driven on unseen, coast_s)
                             + motion_cost_mm * height change since its last multi-view fix
                               / (height_noise_mm + hoist_speed_mm_s * time since)
                             (a crane never reported: first_sighting_cost_mm plus
@@ -650,15 +695,20 @@ class CraneLocalizer:
             group = chosen.get(crane)
             if group is not None and group[0]:
                 candidate = group[1]
+                sight: _Sight | None = None
                 if candidate.quality == "multi_view":
                     noise = self.settings.motion_noise_mm
                 elif candidate.spread_mm is not None:
                     noise = candidate.spread_mm
+                    if self._followed(crane, time):
+                        sight = candidate.sight
                 elif crane in self._fixes:
                     noise = self.settings.held_height_noise_mm
                 else:
                     noise = self.settings.assumed_height_noise_mm or self._floor_length
-                position = _Position(candidate.x_mm, candidate.y_mm, candidate.z_mm, time, noise)
+                position = _Position(
+                    candidate.x_mm, candidate.y_mm, candidate.z_mm, time, noise, sight
+                )
                 self._state[crane] = position
                 recent = self._recent_x.setdefault(crane, deque())
                 recent.append((time, candidate.x_mm))
@@ -862,6 +912,7 @@ class CraneLocalizer:
             cost += len(views) * fix.residual_mm
         residual: float | None
         spread: float | None = None
+        sight: _Sight | None = None
         if fix is not None and len(roles) == 2:
             x, y, z, residual = fix.x_mm, fix.y_mm, fix.z_mm, fix.residual_mm
             quality: Quality = "multi_view"
@@ -884,6 +935,7 @@ class CraneLocalizer:
                 x, y = (float(v) for v in weights @ per_view / weights.sum())
                 floor = settings.held_height_noise_mm
                 spread = max(float(1.0 / np.sqrt(weights.sum())), floor)
+                sight = self._sight(views, z, spreads, spread)
                 if len(views) > 1:
                     noises = np.maximum(spreads, floor)
                     squared = np.sum((per_view - (x, y)) ** 2, axis=1) / np.square(noises)
@@ -921,16 +973,21 @@ class CraneLocalizer:
             cost += settings.motion_cost_mm * climbed / scale
         last = self._state.get(crane)
         if last is not None:  # a soft cost, from the last reported position, by its noise
-            moved = float(np.hypot(x - last.x_mm, y - last.y_mm))
             elapsed = (time - last.time).total_seconds()
             unseen = min(elapsed, settings.unseen_motion_s)
-            scale = last.noise_mm + settings.typical_speed_mm_s * unseen
-            cost += settings.motion_cost_mm * moved / scale
+            extra = settings.typical_speed_mm_s * unseen
+            dx = _outside(x - last.x_mm, self._coasted(crane, elapsed))
+            dy = y - last.y_mm
+            if last.sight is None:
+                sigmas = math.hypot(dx, dy) / (last.noise_mm + extra)
+            else:
+                sigmas = last.sight.sigmas(last.noise_mm, dx, dy, extra)
+            cost += settings.motion_cost_mm * sigmas
         else:
             prior = settings.rail_prior_cost_mm * abs(x - self._prior_x[crane]) / width
             cost += settings.first_sighting_cost_mm + prior
         cameras = tuple(sorted(o.camera_id for o in group))
-        return _Candidate(cost, x, y, z, residual, quality, cameras, spread)
+        return _Candidate(cost, x, y, z, residual, quality, cameras, spread, sight)
 
     def _crossing_height(
         self,
@@ -1036,6 +1093,61 @@ class CraneLocalizer:
             found.append(math.hypot(pixel_term, height_term))
         return np.array(found)
 
+    def _sight(
+        self, views: Sequence[View], z: float, spreads: NDArray[np.float64], along_mm: float
+    ) -> _Sight | None:
+        """How much less than ``along_mm`` the one-role ``views``' position at height ``z`` may
+        be off across their line of sight (``AssociationSettings.across_sight_noise_mm``); None
+        where the settings ask for no such thing or it is no less.
+
+        Each view's floor point moves with the height along one floor direction, its line of
+        sight; across it, only its pixel noise moves it. Each view's noise is ``spreads`` along
+        that direction and its pixel noise's reach across, and the views' information adds up;
+        the position's axis is the direction of its largest noise."""
+        assert self.model is not None
+        floor = self.settings.across_sight_noise_mm
+        if floor is None or self.settings.pixel_noise_px is None:
+            return None
+        information = np.zeros((2, 2))
+        try:
+            for view, spread in zip(views, spreads, strict=True):
+                base = np.array(self.model.floor_at_height(view, z))
+                raised = np.array(self.model.floor_at_height(view, z + 1000.0)) - base
+                length = float(np.hypot(*raised))
+                if length < 1.0:  # looking straight down: no line of sight on the floor
+                    information += np.eye(2) / spread**2
+                    continue
+                axis = raised / length
+                normal = np.array([-axis[1], axis[0]])
+                across = max(self._pixel_reach(view, z, base, normal), 1.0)
+                information += np.outer(axis, axis) / spread**2
+                information += np.outer(normal, normal) / across**2
+            variances, directions = np.linalg.eigh(np.linalg.inv(information))
+        except np.linalg.LinAlgError:
+            return None
+        across_mm = max(math.sqrt(max(float(variances[0]), 0.0)), floor)
+        if across_mm >= along_mm:
+            return None
+        major = directions[:, 1]
+        return _Sight((float(major[0]), float(major[1])), across_mm)
+
+    def _pixel_reach(
+        self, view: View, z: float, base: NDArray[np.float64], direction: NDArray[np.float64]
+    ) -> float:
+        """How far ``pixel_noise_px`` moves ``view``'s floor point at height ``z`` (``base``)
+        along the floor ``direction``, across the image or down it, whichever is further."""
+        assert self.model is not None
+        assert self.settings.pixel_noise_px is not None
+        noise = self.settings.pixel_noise_px
+        u, v = view.pixel
+        return max(
+            abs(float((np.array(self.model.floor_at_height(shifted, z)) - base) @ direction))
+            for shifted in (
+                replace(view, pixel=(u + noise, v)),
+                replace(view, pixel=(u, v + noise)),
+            )
+        )
+
     def _pixel_spread(self, view: View, z: float, base: NDArray[np.float64]) -> float:
         """How far ``pixel_noise_px`` moves ``view``'s floor point at height ``z`` (``base``),
         across the image or down it, whichever is further."""
@@ -1114,6 +1226,32 @@ class CraneLocalizer:
                 return None
         return _Way(cost, moved)
 
+    def _followed(self, crane: str, time: datetime) -> bool:
+        """Whether the crane was reported within ``predict_for_s`` before ``time``: a one-view
+        position pins it across its line of sight (``across_sight_noise_mm``) only then. After a
+        longer absence the sighting may be a ghost the association could not yet tell from the
+        crane: on the twin's paper-1004 day c1 saw crane-1's ghost where it parks, 40 s after
+        the crane went into the press, and the crane's true sighting at the press a second
+        later, 7 m across c1's line of sight from the ghost, was left out."""
+        last = self._state.get(crane)
+        if last is None:
+            return False
+        return (time - last.time).total_seconds() <= self.settings.predict_for_s
+
+    def _coasted(self, crane: str, elapsed: float) -> float:
+        """How far along x the crane may have driven on unseen over ``elapsed`` seconds since
+        it was last reported, at the speed it drove then (``coast_s``); 0 if it was standing or
+        the settings ask for none."""
+        coast = self.settings.coast_s
+        recent = self._recent_x.get(crane)
+        if coast is None or not recent or self._heading(crane) == 0:
+            return 0.0
+        span = (recent[-1][0] - recent[0][0]).total_seconds()
+        if span <= 0.0:
+            return 0.0
+        speed = (recent[-1][1] - recent[0][1]) / span
+        return speed * min(elapsed, coast)
+
     def _heading(self, crane: str) -> int:
         """+1 or -1 if the crane was driving up or down x when last seen, 0 if standing."""
         recent = self._recent_x.get(crane)
@@ -1121,6 +1259,12 @@ class CraneLocalizer:
             return 0
         moved = recent[-1][1] - recent[0][1]
         return 0 if abs(moved) < self.settings.drive_min_mm else (1 if moved > 0 else -1)
+
+
+def _outside(offset: float, reach: float) -> float:
+    """How far ``offset`` lies outside the interval from 0 to ``reach`` (either sign)."""
+    low, high = min(0.0, reach), max(0.0, reach)
+    return offset - min(max(offset, low), high)
 
 
 @dataclass(frozen=True)

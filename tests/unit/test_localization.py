@@ -613,6 +613,96 @@ def test_a_one_view_positions_noise_grows_with_its_distance_from_the_camera() ->
     assert far < site.floorplan.width_mm  # not the "anywhere along the yard" of no estimate
 
 
+def test_a_one_view_position_is_surer_across_its_line_of_sight_than_along_it() -> None:
+    # c1 looks down the rails from the yard's end: far down its view a crane's unknown height
+    # moves its floor point metres along x, its pixel noise only centimetres across.
+    crane_localizer = CraneLocalizer(with_cranes(travel_height_mm=1_800.0), x_order=X_ORDER)
+    seen = sightings({"a": (50_000.0, 9_000.0, 1_800.0)}, ("c1",))
+    crane_localizer.step(T0, seen)
+    (first,) = crane_localizer._state.values()
+    assert first.sight is None, "a first sighting may be a ghost: not yet pinned"
+    crane_localizer.step(T0 + timedelta(seconds=1), seen)
+    (position,) = crane_localizer._state.values()
+    assert position.sight is not None
+    assert abs(position.sight.axis[0]) > 0.99  # along x, c1's line of sight
+    assert position.sight.across_mm == AssociationSettings().across_sight_noise_mm
+    assert position.noise_mm > 5 * position.sight.across_mm
+
+
+@pytest.mark.parametrize(
+    ("jump", "across_sight_noise_mm", "believed"),
+    [
+        ((4_000.0, 0.0), 500.0, True),
+        ((-4_000.0, 0.0), 500.0, True),
+        ((0.0, 4_000.0), 500.0, False),
+        ((0.0, -4_000.0), 500.0, False),
+        ((0.0, 4_000.0), None, True),
+    ],
+)
+def test_a_jump_across_a_views_line_of_sight_is_a_ghost_where_one_along_it_is_not(
+    jump: tuple[float, float], across_sight_noise_mm: float | None, believed: bool
+) -> None:
+    # One second after c1 alone saw crane-1 far down the yard (twice, so it follows the crane),
+    # a new track 4 m further along c1's line of sight may be the crane (its height, and so
+    # its x, was a guess); 4 m across it, where c1 places things within its pixel noise, it is
+    # a ghost and is left out. With one noise for both directions, both are believed.
+    crane_localizer = CraneLocalizer(
+        with_cranes(travel_height_mm=1_800.0),
+        x_order=X_ORDER,
+        settings=AssociationSettings(across_sight_noise_mm=across_sight_noise_mm),
+    )
+    at = (50_000.0, 9_000.0, 1_800.0)
+    for k in range(2):
+        crane_localizer.step(T0 + timedelta(seconds=k), sightings({"a": at}, ("c1",)))
+    to = (at[0] + jump[0], at[1] + jump[1], at[2])
+    assert seen_by(PINHOLES["c1"], to)
+    track = replace(crane_track(9, pixel("c1", to)), score=0.7)
+    (fact,) = crane_localizer.step(T0 + timedelta(seconds=2), {"c1": [track]})
+    assert (fact.quality != "predicted") == believed
+    expected = to if believed else at
+    assert (fact.x, fact.y) == pytest.approx(expected[:2], abs=300.0)
+
+
+def test_a_sighting_after_a_long_absence_does_not_pin_the_crane_across_its_line_of_sight() -> None:
+    # crane-1 unseen for 40 s, then one c1 sighting where it parks (a ghost, say), then the
+    # crane itself 4 m across c1's line of sight from there: it is believed, as the first
+    # sighting after the absence was judged no surer across than along
+    crane_localizer = CraneLocalizer(with_cranes(travel_height_mm=1_800.0), x_order=X_ORDER)
+    at = (50_000.0, 9_000.0, 1_800.0)
+    crane_localizer.step(T0, sightings({"a": at}, ("c1",)))
+    later = T0 + timedelta(seconds=40)
+    crane_localizer.step(later, sightings({"a": at}, ("c1",)))
+    to = (at[0], at[1] + 4_000.0, at[2])
+    track = replace(crane_track(9, pixel("c1", to)), score=0.7)
+    (fact,) = crane_localizer.step(later + timedelta(seconds=1), {"c1": [track]})
+    assert fact.quality == "single_view"
+    assert (fact.x, fact.y) == pytest.approx(to[:2], abs=300.0)
+
+
+@pytest.mark.parametrize(("coast_s", "believed"), [(10.0, True), (None, False)])
+def test_a_crane_that_drove_out_of_sight_may_have_driven_on_at_its_speed(
+    coast_s: float | None, believed: bool
+) -> None:
+    # crane-2 drives along the rails at 1.2 m/s, seen by c1 and c3, then is unseen for 6 s; a
+    # weak c1 track 7.2 m on, where its speed would have taken it, is the crane. Without
+    # coasting, the jump from where it was last seen makes it a ghost.
+    crane_localizer = localizer(coast_s=coast_s)
+    x0, y, z = 30_000.0, 13_000.0, 2_500.0
+    for k in range(6):
+        crane_localizer.step(
+            T0 + timedelta(seconds=k), sightings({"a": (x0 + 1_200.0 * k, y, z)}, ("c1", "c3"))
+        )
+    on = (x0 + 1_200.0 * 11, y, z)
+    track = replace(crane_track(9, pixel("c1", on)), score=0.5)
+    facts = crane_localizer.step(T0 + timedelta(seconds=11), {"c1": [track]})
+    # (unseen longer than predict_for_s, a crane left out is not reported at all)
+    assert [(f.crane, f.quality) for f in facts] == (
+        [("crane-2", "single_view")] if believed else []
+    )
+    if believed:
+        assert facts[0].x == pytest.approx(on[0], abs=300.0)
+
+
 def test_two_longitudinal_views_alone_give_no_height() -> None:
     crane_localizer = localizer()
     (fix,) = crane_localizer.step(T0, sightings({"a": CRANE_1}, ("c1", "c3")))
