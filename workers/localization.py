@@ -1110,7 +1110,8 @@ class CraneLocalizer:
             return None
         information = np.zeros((2, 2))
         try:
-            for view, spread in zip(views, spreads, strict=True):
+            for view, spread_mm in zip(views, spreads, strict=True):
+                spread = max(float(spread_mm), 1.0)
                 base = np.array(self.model.floor_at_height(view, z))
                 raised = np.array(self.model.floor_at_height(view, z + 1000.0)) - base
                 length = float(np.hypot(*raised))
