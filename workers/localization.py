@@ -1137,32 +1137,25 @@ class CraneLocalizer:
     ) -> float:
         """How far ``pixel_noise_px`` moves ``view``'s floor point at height ``z`` (``base``)
         along the floor ``direction``, across the image or down it, whichever is further."""
-        assert self.model is not None
-        assert self.settings.pixel_noise_px is not None
-        noise = self.settings.pixel_noise_px
-        u, v = view.pixel
-        return max(
-            abs(float((np.array(self.model.floor_at_height(shifted, z)) - base) @ direction))
-            for shifted in (
-                replace(view, pixel=(u + noise, v)),
-                replace(view, pixel=(u, v + noise)),
-            )
-        )
+        return max(abs(float(moved @ direction)) for moved in self._pixel_moves(view, z, base))
 
     def _pixel_spread(self, view: View, z: float, base: NDArray[np.float64]) -> float:
         """How far ``pixel_noise_px`` moves ``view``'s floor point at height ``z`` (``base``),
         across the image or down it, whichever is further."""
+        return max(float(np.hypot(*moved)) for moved in self._pixel_moves(view, z, base))
+
+    def _pixel_moves(
+        self, view: View, z: float, base: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Where ``view``'s floor point at height ``z`` (``base``) moves when its pixel moves
+        ``pixel_noise_px`` across the image and down it (floor mm)."""
         assert self.model is not None
         assert self.settings.pixel_noise_px is not None
         noise = self.settings.pixel_noise_px
         u, v = view.pixel
-        return max(
-            float(np.hypot(*(np.array(self.model.floor_at_height(shifted, z)) - base)))
-            for shifted in (
-                replace(view, pixel=(u + noise, v)),
-                replace(view, pixel=(u, v + noise)),
-            )
-        )
+        across = np.array(self.model.floor_at_height(replace(view, pixel=(u + noise, v)), z))
+        down = np.array(self.model.floor_at_height(replace(view, pixel=(u, v + noise)), z))
+        return across - base, down - base
 
     def _make_way(self, time: datetime, placed_x: Mapping[str, float]) -> _Way | None:
         """Whether every rail's cranes can be in their x order, neighbours at least
