@@ -505,6 +505,19 @@ class _Sight:
 
 
 @dataclass(frozen=True)
+class _ViewNoise:
+    """How one view's floor point at a held height may be off (``CraneLocalizer._spreads``)."""
+
+    spread_mm: float
+    """By its pixel noise and the doubt about the height, together."""
+    line: NDArray[np.float64] | None
+    """The unit floor direction the height moves the point along (its line of sight); None
+    for a view looking straight down."""
+    pixel_moves: tuple[NDArray[np.float64], NDArray[np.float64]]
+    """Where its pixel noise moves the point, across the image and down it (floor mm)."""
+
+
+@dataclass(frozen=True)
 class _Candidate:
     """A set of observations (at most one per camera) explained as one crane."""
 
@@ -891,7 +904,10 @@ class CraneLocalizer:
             if last_fix is not None
             else self._travel_heights.get(crane, settings.initial_height_mm)
         )
-        spreads = self._spreads(views, held_z, crane, last_fix, time) if len(roles) == 1 else None
+        view_noises = (
+            self._spreads(views, held_z, crane, last_fix, time) if len(roles) == 1 else None
+        )
+        spreads = None if view_noises is None else np.array([n.spread_mm for n in view_noises])
         if len(views) > 1 and spreads is None:
             # Do the views see one point? The model's best fit says.
             try:
@@ -935,7 +951,8 @@ class CraneLocalizer:
                 x, y = (float(v) for v in weights @ per_view / weights.sum())
                 floor = settings.held_height_noise_mm
                 spread = max(float(1.0 / np.sqrt(weights.sum())), floor)
-                sight = self._sight(views, z, spreads, spread)
+                assert view_noises is not None
+                sight = self._sight(view_noises, spread)
                 if len(views) > 1:
                     noises = np.maximum(spreads, floor)
                     squared = np.sum((per_view - (x, y)) ** 2, axis=1) / np.square(noises)
@@ -1056,14 +1073,15 @@ class CraneLocalizer:
         crane: str,
         last_fix: _Position | None,
         time: datetime,
-    ) -> NDArray[np.float64] | None:
+    ) -> list[_ViewNoise] | None:
         """How far each view's floor point at height ``z`` may be off by its geometry: the floor
         distance its pixel noise and the doubt about its height move it (a far longitudinal
         view puts a crane anywhere along a few metres of the yard; a near one within
-        centimetres). The floor model's own error at height is not in it: ``_candidate``
-        weighs the views by these, but never lets a position's noise, nor the noises their
-        agreement is judged by, fall below ``held_height_noise_mm``. None where the settings
-        give no pixel noise, or a view's geometry fails (the fixed noises then hold)."""
+        centimetres), and along which direction. The floor model's own error at height is not
+        in it: ``_candidate`` weighs the views by these, but never lets a position's noise, nor
+        the noises their agreement is judged by, fall below ``held_height_noise_mm``. None where
+        the settings give no pixel noise, or a view's geometry fails (the fixed noises then
+        hold)."""
         settings = self.settings
         assert self.model is not None
         if settings.pixel_noise_px is None or not self.model.exact_at_height:
@@ -1082,47 +1100,50 @@ class CraneLocalizer:
         for view in views:
             try:
                 base = np.array(self.model.floor_at_height(view, z))
-                pixel_term = self._pixel_spread(view, z, base)
-                heights = [
-                    self.model.floor_at_height(view, h)
+                moves = self._pixel_moves(view, z, base)
+                lowest, highest = (
+                    np.array(self.model.floor_at_height(view, h)) - base
                     for h in (max(low, z - doubt), min(high, z + doubt))
-                ]
+                )
             except np.linalg.LinAlgError:
                 return None
-            height_term = max(float(np.hypot(*(np.array(p) - base))) for p in heights)
-            found.append(math.hypot(pixel_term, height_term))
-        return np.array(found)
+            pixel_term = max(float(np.hypot(*moved)) for moved in moves)
+            height_term = max(float(np.hypot(*lowest)), float(np.hypot(*highest)))
+            # the floor point moves with the height along a straight line: its line of sight
+            line = highest - lowest
+            length = float(np.hypot(*line))
+            found.append(
+                _ViewNoise(
+                    math.hypot(pixel_term, height_term),
+                    line / length if length >= 1.0 else None,
+                    moves,
+                )
+            )
+        return found
 
-    def _sight(
-        self, views: Sequence[View], z: float, spreads: NDArray[np.float64], along_mm: float
-    ) -> _Sight | None:
-        """How much less than ``along_mm`` the one-role ``views``' position at height ``z`` may
-        be off across their line of sight (``AssociationSettings.across_sight_noise_mm``); None
-        where the settings ask for no such thing or it is no less.
+    def _sight(self, view_noises: Sequence[_ViewNoise], along_mm: float) -> _Sight | None:
+        """How much less than ``along_mm`` a position of one-role views may be off across their
+        line of sight (``AssociationSettings.across_sight_noise_mm``); None where the settings
+        ask for no such thing or it is no less.
 
-        Each view's floor point moves with the height along one floor direction, its line of
-        sight; across it, only its pixel noise moves it. Each view's noise is ``spreads`` along
-        that direction and its pixel noise's reach across, and the views' information adds up;
-        the position's axis is the direction of its largest noise."""
-        assert self.model is not None
+        Each view's floor point moves with the height along its line of sight; across it, only
+        its pixel noise moves it. Each view's noise is its spread along that line and its
+        pixel noise's reach across, and the views' information adds up; the position's axis is
+        the direction of its largest noise."""
         floor = self.settings.across_sight_noise_mm
-        if floor is None or self.settings.pixel_noise_px is None:
+        if floor is None:
             return None
         information = np.zeros((2, 2))
+        for noise in view_noises:
+            spread = max(noise.spread_mm, 1.0)
+            if noise.line is None:  # looking straight down: no line of sight on the floor
+                information += np.eye(2) / spread**2
+                continue
+            normal = np.array([-noise.line[1], noise.line[0]])
+            across = max(max(abs(float(moved @ normal)) for moved in noise.pixel_moves), 1.0)
+            information += np.outer(noise.line, noise.line) / spread**2
+            information += np.outer(normal, normal) / across**2
         try:
-            for view, spread_mm in zip(views, spreads, strict=True):
-                spread = max(float(spread_mm), 1.0)
-                base = np.array(self.model.floor_at_height(view, z))
-                raised = np.array(self.model.floor_at_height(view, z + 1000.0)) - base
-                length = float(np.hypot(*raised))
-                if length < 1.0:  # looking straight down: no line of sight on the floor
-                    information += np.eye(2) / spread**2
-                    continue
-                axis = raised / length
-                normal = np.array([-axis[1], axis[0]])
-                across = max(self._pixel_reach(view, z, base, normal), 1.0)
-                information += np.outer(axis, axis) / spread**2
-                information += np.outer(normal, normal) / across**2
             variances, directions = np.linalg.eigh(np.linalg.inv(information))
         except np.linalg.LinAlgError:
             return None
@@ -1131,13 +1152,6 @@ class CraneLocalizer:
             return None
         major = directions[:, 1]
         return _Sight((float(major[0]), float(major[1])), across_mm)
-
-    def _pixel_reach(
-        self, view: View, z: float, base: NDArray[np.float64], direction: NDArray[np.float64]
-    ) -> float:
-        """How far ``pixel_noise_px`` moves ``view``'s floor point at height ``z`` (``base``)
-        along the floor ``direction``, across the image or down it, whichever is further."""
-        return max(abs(float(moved @ direction)) for moved in self._pixel_moves(view, z, base))
 
     def _pixel_spread(self, view: View, z: float, base: NDArray[np.float64]) -> float:
         """How far ``pixel_noise_px`` moves ``view``'s floor point at height ``z`` (``base``),

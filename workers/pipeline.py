@@ -754,12 +754,16 @@ class SitePipeline:
         seconds.proposal += time.perf_counter() - mark
 
         decisions = [d for p in closed if (d := self._closed(p, time_, began)) is not None]
+        runs = {crane: self.proposals.open_run(crane) for crane in self._last_fix}
         if self.streaming is not None or self.reach_ins_on_return:
             decisions.extend(
-                d for crane in grown if (d := self._decide_open(crane, time_, began)) is not None
+                d
+                for crane in grown
+                if (run := runs[crane]) is not None
+                and (d := self._decide_open(run, time_, began)) is not None
             )
         for crane, last in self._last_fix.items():
-            run = self.proposals.open_run(crane)
+            run = runs[crane]
             self.crops.forget_before(crane, run.start if run is not None else last)
         return StepResult(perceived, tuple(closed), tuple(decisions))
 
@@ -854,15 +858,12 @@ class SitePipeline:
                 return told
         return None if latest is None else latest.activity == "grasp"
 
-    def _decide_open(self, crane: str, now: datetime, began: float) -> Decision | None:
-        """The crane's open run decided before it closes, if it can be: a reach-in on the
-        crane's return (``reach_ins_on_return``), else streaming recognition (``streaming``)."""
-        run = self.proposals.open_run(crane)
-        if run is None:
-            return None
-        state = self._streamed.get(crane)
+    def _decide_open(self, run: Proposal, now: datetime, began: float) -> Decision | None:
+        """A crane's open run decided before it closes, if it can be: a reach-in on the crane's
+        return (``reach_ins_on_return``), else streaming recognition (``streaming``)."""
+        state = self._streamed.get(run.crane)
         if state is None or state.start != run.start:
-            state = self._streamed[crane] = _Streamed(run.start)
+            state = self._streamed[run.crane] = _Streamed(run.start)
         if state.emitted:
             return None
         if (
