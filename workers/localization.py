@@ -446,6 +446,15 @@ class AssociationSettings:
     sight: on the twin's paper-1004 day c1's sighting of crane-2 8 m further down the lane
     after 7 s unseen was left out (06:20:34). The change of that day's figures is in
     ``models/activity.md`` (``CraneLocalizer._coasted``)."""
+    braking_mm_s2: float | None = 500.0
+    """The hardest a bridge brakes (None: it may stop dead): a crane seen driving along its
+    rails and then unseen has gone on at least as far as it takes to stop from the speed it
+    drove (``v t - b t^2 / 2``, at most ``v^2 / 2b``), so a neighbour cannot be placed in that
+    stretch (``CraneLocalizer._make_way``). Without it, a crane seen driving at 1.2 m/s could
+    stop on the spot the moment it was lost: on the twin's paper-1004 day c3 lost crane-2
+    driving towards the press, and the far view's sightings of it, 3.4 m further on a few
+    seconds later, went to crane-1, parked unseen beyond the press for two minutes, which the
+    rail order then let stand right in front of it. The twin's bridges brake at 300 mm/s^2."""
     crossing_heights: bool = True
     """Whether views of one role that face each other may place a crane at the height their
     rays cross, where the hoist has moved far from the held height
@@ -1177,7 +1186,8 @@ class CraneLocalizer:
 
         A crane not placed this step is at its last reported position, or, if it was driving
         when last seen (``_heading``), anywhere further on that it could have driven since,
-        unseen (``max_speed_mm_s`` times the time since, on the floorplan). Where a placed
+        unseen (``max_speed_mm_s`` times the time since, on the floorplan), but not short of
+        where braking would have stopped it (``braking_mm_s2``, ``_braked_to``). Where a placed
         neighbour needs the room, the unseen crane is taken to have moved out of its way, as
         little as the order needs, at the motion cost of that move.
 
@@ -1208,7 +1218,13 @@ class CraneLocalizer:
                     high = (
                         max(last.x_mm, min(width, last.x_mm + reach)) if heading > 0 else last.x_mm
                     )
-                    rooms.append((crane, last.x_mm, low, high))
+                    # it has not stopped dead: not placed, it is at least its braking on
+                    x = last.x_mm
+                    if heading > 0:
+                        low = x = min(max(low, self._braked_to(crane, time)), high)
+                    elif heading < 0:
+                        high = x = max(min(high, self._braked_to(crane, time)), low)
+                    rooms.append((crane, x, low, high))
             gap = self._min_gap_mm
             # the lowest x each can take with its left neighbours in order, the highest with
             # its right ones; a crane at x never sits exactly on its neighbour (gap 0)
@@ -1259,6 +1275,25 @@ class CraneLocalizer:
             return 0.0
         speed = (recent[-1][1] - recent[0][1]) / span
         return speed * min(elapsed, coast)
+
+    def _braked_to(self, crane: str, time: datetime) -> float:
+        """The x the crane has at least reached by ``time`` if it drove on from its last
+        reported position at the speed it drove then, braking as hard as ``braking_mm_s2``
+        allows; its last reported x if it was standing or the settings ask for no braking."""
+        braking = self.settings.braking_mm_s2
+        recent = self._recent_x.get(crane)
+        if braking is None or not recent:
+            return self._state[crane].x_mm
+        (first, x0), (last, x1) = recent[0], recent[-1]
+        span = (last - first).total_seconds()
+        if span <= 0.0:
+            return x1
+        speed = abs(x1 - x0) / span
+        elapsed = max((time - last).total_seconds(), 0.0)
+        stop_s = speed / braking
+        t = min(elapsed, stop_s)
+        gone = speed * t - braking * t * t / 2.0
+        return x1 + math.copysign(gone, x1 - x0)
 
     def _heading(self, crane: str) -> int:
         """+1 or -1 if the crane was driving up or down x when last seen, 0 if standing."""

@@ -580,6 +580,31 @@ def test_a_crane_standing_when_last_seen_makes_no_way() -> None:
     assert max(f.x for f in follow(crane_localizer, seconds=9) if f.crane == "crane-2") < 27_000.0
 
 
+def test_a_crane_lost_while_driving_has_not_stopped_dead_for_its_neighbour() -> None:
+    # crane-1 parked at 52 m, last seen two minutes ago; crane-2 seen driving up x at 1.2 m/s
+    # to 40 m, then lost. 3 s on, one camera sees a crane at 43.4 m: braking as hard as it
+    # can (500 mm/s^2), crane-2 is past 41.4 m by then, so crane-1 there would stand within
+    # the bridges' 3 m of it. The sighting is crane-2's.
+    def lose_crane_2_driving(crane_localizer: CraneLocalizer) -> None:
+        parked = (52_000.0, 13_000.0, 1_800.0)
+        start = T0 - timedelta(seconds=120)
+        crane_localizer.step(start, sightings({"a": CRANE_2, "b": parked}, ("c1", "c2", "c3")))
+        for second in range(-5, 1):
+            driving = (40_000.0 + 1_200.0 * second, 8_000.0, 1_800.0)
+            tracks = sightings({"a": driving}, ("c1", "c3"), first_id=3)
+            crane_localizer.step(T0 + timedelta(seconds=second), tracks)
+
+    ahead, later = (43_400.0, 8_000.0, 1_800.0), T0 + timedelta(seconds=3)
+    braking, stopping_dead = localizer(), localizer(braking_mm_s2=None)
+    for crane_localizer in (braking, stopping_dead):
+        lose_crane_2_driving(crane_localizer)
+    # the rail order's test: crane-1 may stand there only if crane-2 could have stopped dead
+    assert braking._make_way(later, {"crane-1": ahead[0]}) is None
+    assert stopping_dead._make_way(later, {"crane-1": ahead[0]}) is not None
+    facts = braking.step(later, sightings({"a": ahead}, ("c2",), first_id=9))
+    assert [f.crane for f in facts if f.quality != "predicted"] == ["crane-2"]
+
+
 def test_an_unseen_crane_makes_no_way_beyond_the_end_of_its_rails() -> None:
     # crane-1 drove out of sight 5 m before the end of the rails; ten minutes later a crane
     # seen 2 m from the end cannot be crane-2, which would need crane-1 beyond the end
