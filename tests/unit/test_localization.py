@@ -605,6 +605,26 @@ def test_a_crane_lost_while_driving_has_not_stopped_dead_for_its_neighbour() -> 
     assert [f.crane for f in facts if f.quality != "predicted"] == ["crane-2"]
 
 
+def test_a_crane_lost_driving_down_the_rails_has_braked_down_them_too() -> None:
+    # crane-1 seen driving down x at 1.2 m/s to 30 m, then lost; crane-2 parked at 10 m. 3 s
+    # on, crane-1 is below 28.6 m, so crane-2 cannot stand at 26.6 m, within the bridges' 3 m
+    def lose_crane_1_driving_down(crane_localizer: CraneLocalizer) -> None:
+        parked = (10_000.0, 8_000.0, 1_800.0)
+        for second in range(-5, 1):
+            driving = (30_000.0 - 1_200.0 * second, 13_000.0, 1_800.0)
+            tracks = sightings({"a": parked, "b": driving}, ("c1", "c2", "c3"))
+            crane_localizer.step(T0 + timedelta(seconds=second), tracks)
+
+    later = T0 + timedelta(seconds=3)
+    braking, stopping_dead = localizer(), localizer(braking_mm_s2=None)
+    for crane_localizer in (braking, stopping_dead):
+        lose_crane_1_driving_down(crane_localizer)
+    assert braking._make_way(later, {"crane-2": 26_600.0}) is None
+    assert stopping_dead._make_way(later, {"crane-2": 26_600.0}) is not None
+    # further back, clear of where braking could have stopped it, crane-2 may stand
+    assert braking._make_way(later, {"crane-2": 25_000.0}) is not None
+
+
 def test_an_unseen_crane_makes_no_way_beyond_the_end_of_its_rails() -> None:
     # crane-1 drove out of sight 5 m before the end of the rails; ten minutes later a crane
     # seen 2 m from the end cannot be crane-2, which would need crane-1 beyond the end
