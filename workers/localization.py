@@ -1116,7 +1116,7 @@ class CraneLocalizer:
                 )
             except np.linalg.LinAlgError:
                 return None
-            pixel_term = max(float(np.hypot(*moved)) for moved in moves)
+            pixel_term = _longest(moves)
             height_term = max(float(np.hypot(*lowest)), float(np.hypot(*highest)))
             # the floor point moves with the height along a straight line: its line of sight
             line = highest - lowest
@@ -1165,7 +1165,7 @@ class CraneLocalizer:
     def _pixel_spread(self, view: View, z: float, base: NDArray[np.float64]) -> float:
         """How far ``pixel_noise_px`` moves ``view``'s floor point at height ``z`` (``base``),
         across the image or down it, whichever is further."""
-        return max(float(np.hypot(*moved)) for moved in self._pixel_moves(view, z, base))
+        return _longest(self._pixel_moves(view, z, base))
 
     def _pixel_moves(
         self, view: View, z: float, base: NDArray[np.float64]
@@ -1267,33 +1267,32 @@ class CraneLocalizer:
         it was last reported, at the speed it drove then (``coast_s``); 0 if it was standing or
         the settings ask for none."""
         coast = self.settings.coast_s
-        recent = self._recent_x.get(crane)
-        if coast is None or not recent or self._heading(crane) == 0:
+        if coast is None:
             return 0.0
-        span = (recent[-1][0] - recent[0][0]).total_seconds()
-        if span <= 0.0:
-            return 0.0
-        speed = (recent[-1][1] - recent[0][1]) / span
-        return speed * min(elapsed, coast)
+        return self._drive_speed(crane) * min(elapsed, coast)
 
     def _braked_to(self, crane: str, time: datetime) -> float:
         """The x the crane has at least reached by ``time`` if it drove on from its last
         reported position at the speed it drove then, braking as hard as ``braking_mm_s2``
         allows; its last reported x if it was standing or the settings ask for no braking."""
         braking = self.settings.braking_mm_s2
+        speed = self._drive_speed(crane)
         recent = self._recent_x.get(crane)
-        if braking is None or not recent:
+        if braking is None or speed == 0.0 or not recent:
             return self._state[crane].x_mm
+        last, x = recent[-1]
+        t = min(max((time - last).total_seconds(), 0.0), abs(speed) / braking)
+        return x + math.copysign(abs(speed) * t - braking * t * t / 2.0, speed)
+
+    def _drive_speed(self, crane: str) -> float:
+        """The crane's speed along x over its last ``drive_window_s`` of reports (mm/s, signed);
+        0 if it was standing (``_heading``)."""
+        recent = self._recent_x.get(crane)
+        if not recent or self._heading(crane) == 0:
+            return 0.0
         (first, x0), (last, x1) = recent[0], recent[-1]
         span = (last - first).total_seconds()
-        if span <= 0.0:
-            return x1
-        speed = abs(x1 - x0) / span
-        elapsed = max((time - last).total_seconds(), 0.0)
-        stop_s = speed / braking
-        t = min(elapsed, stop_s)
-        gone = speed * t - braking * t * t / 2.0
-        return x1 + math.copysign(gone, x1 - x0)
+        return (x1 - x0) / span if span > 0.0 else 0.0
 
     def _heading(self, crane: str) -> int:
         """+1 or -1 if the crane was driving up or down x when last seen, 0 if standing."""
@@ -1302,6 +1301,11 @@ class CraneLocalizer:
             return 0
         moved = recent[-1][1] - recent[0][1]
         return 0 if abs(moved) < self.settings.drive_min_mm else (1 if moved > 0 else -1)
+
+
+def _longest(moves: Sequence[NDArray[np.float64]]) -> float:
+    """The length of the longest of the floor moves (mm)."""
+    return max(float(np.hypot(*moved)) for moved in moves)
 
 
 def _outside(offset: float, reach: float) -> float:
