@@ -518,11 +518,24 @@ def stand_point(
     going in put it in front of furnace 5 at two grasps of the validation day (seed 1003) and one
     of the held-out day (seed 1002), where the stand's median x put it at the press (an ad hoc
     replay of their telemetry; one furnace grasp of seed 1002, whose stand went on while the
-    crane drove off unseen, went the other way)."""
-    x = statistics.median(f.x for f in fixes)
+    crane drove off unseen, went the other way).
+
+    A stand with one fix before its hidden stretch is placed by its fixes after it. Such a
+    crane never stood where it was seen going in: it was lost driving in, and the stand holds
+    that one fix only because eq. 4 compares each fix's median over the last five, which still
+    stood still when the crane came back. On the validation day of seed 1003 a crane lost 7 m
+    before the press at 1.2 m/s came back out at it 34 s later; the median of those two fixes
+    put its release in front of furnace 5, and its next grasp at the press failed (07:54). In
+    an ad hoc replay of the validation days' proposals (seeds 1001, 1003, 1004), the 13 hidden
+    stands holding a true handling with one fix going in were placed as well or better so,
+    but for two at the press that stayed inside the forging station."""
     if hidden is None:
-        return x, statistics.median(f.y for f in fixes)
-    return x, _going_in(fixes, hidden).y
+        return statistics.median(f.x for f in fixes), statistics.median(f.y for f in fixes)
+    before = [f for f in fixes if f.time <= hidden[0]]
+    after = [f for f in fixes if f.time >= hidden[1]]
+    # seen once going in, it never stood there: it was lost driving in (above)
+    placing = after if len(before) == 1 and after else fixes
+    return statistics.median(f.x for f in placing), _going_in(fixes, hidden).y
 
 
 def stand_place(

@@ -13,7 +13,7 @@ import statistics
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import pytest
@@ -314,22 +314,48 @@ def test_a_crane_hidden_before_a_furnace_handled_inside_it_on_the_hearth() -> No
     assert observed_fact(site, CRANE_ID, yard, decision, (at(2), at(40))).y == 8800.0
 
 
+def one_view_fixes(seen: list[tuple[int, float, float]]) -> list[CranePosition]:
+    """One view's fixes at the travel height, at (seconds after T0, x, y)."""
+    return [
+        CranePosition(time=at(k), crane=CRANE_ID, x=x, y=y, z=1800.0, quality="single_view")
+        for k, x, y in seen
+    ]
+
+
+def sure(activity: Literal["grasp", "release"]) -> ActivityDecision:
+    """A one-view decision 0.9 sure of ``activity``."""
+    other = "release" if activity == "grasp" else "grasp"
+    fused = {activity: 0.9, other: 0.05, "none": 0.05}
+    return ActivityDecision(activity, 0.9, fused, (fused,))
+
+
 def test_one_far_view_placing_the_bridge_off_as_it_reaches_in_does_not_move_the_handling() -> None:
     # at the press, seen by one far camera: its last fix going in put the bridge 5 m short, in
     # front of furnace 5 (x 46.1-57.2 m); the stand's other fixes, before and after, do not
     site = default_site()
     seen = [(0, 59800.0, 15800.0), (1, 60200.0, 16300.0), (2, 54900.0, 16800.0)]
     seen += [(40, 59700.0, 16600.0), (41, 60300.0, 16000.0)]
-    fixes = [
-        CranePosition(time=at(k), crane=CRANE_ID, x=x, y=y, z=1800.0, quality="single_view")
-        for k, x, y in seen
-    ]
-    fused = {"grasp": 0.9, "release": 0.05, "none": 0.05}
-    decision = ActivityDecision("grasp", 0.9, fused, (fused,))
-    fact = observed_fact(site, CRANE_ID, fixes, decision, (at(2), at(40)))
+    fact = observed_fact(site, CRANE_ID, one_view_fixes(seen), sure("grasp"), (at(2), at(40)))
     forging = next(r for r in site.regions if r.name == "forging")
     assert forging.handling_point is not None
     assert (fact.x, fact.y) == tuple(forging.handling_point)  # the anvil, not furnace 5's hearth
+
+
+def test_a_crane_lost_driving_in_is_placed_where_it_came_back_out() -> None:
+    # seen once going in, driving towards the press 7 m short of it (in front of furnace 5,
+    # x 46.1-57.2 m), then hidden 34 s, and seen again coming out at the press: it never stood
+    # where it was lost, and the middle of the two is furnace 5's front
+    site = default_site()
+    fixes = one_view_fixes([(0, 53_400.0, 15_800.0), (34, 60_300.0, 16_200.0)])
+    decision = sure("release")
+    fact = observed_fact(site, CRANE_ID, fixes, decision, (at(0), at(34)))
+    assert (fact.x, fact.y) == PAPER_SHOP_ANVIL
+    # seen standing where it went in (two fixes there), the stand's median places it
+    stood = [fixes[0].model_copy(update={"time": at(-1)}), *fixes]
+    placed = observed_fact(site, CRANE_ID, stood, decision, (at(0), at(34)))
+    region = site.region_at(placed.x, placed.y)
+    assert region is not None
+    assert region.name == "furnace-5"
 
 
 def press_reach_in(cameras: tuple[str, ...]) -> list[CranePosition]:
