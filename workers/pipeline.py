@@ -106,6 +106,17 @@ every ``every_fixes`` fixes; the fact is emitted as soon as the decision is a gr
 with probability at least ``threshold`` and the same label held for ``agreeing_checks``
 consecutive checks. That proposal is then not classified again when it closes.
 
+One visit, one handling: a grasp (release) decided for a stand that began at most
+``SAME_VISIT_S`` after the end of the stand the crane's previous grasp (release) came from, while
+the store says the crane holds (is empty) after it, is that handling seen again, and is not
+emitted (``PipelineCounts.repeated``). No release (grasp) can lie between: the gap is shorter
+than the hoist takes to go down and up. One far view alone splits a stand where the tongs go
+down: on the validation day of seed 1004 (06:19) c1 alone saw crane-2 grasp at x 55 m, its point
+slid 5 m towards c1 at the held height as the tongs went down, and the second half of the
+stand became a second grasp, which failed. Where the store cannot tell (no view of it, or the
+crane in Error), both are emitted, as before: after a false grasp that failed, the next stand's
+grasp may be the real one.
+
 Latency is kept "as if read at real pace": each emitted fact carries a ``Decision`` whose
 ``decided_at`` is the time of the frame whose step decided it plus the wall seconds that step
 had spent up to the decision (decoding, perception, proposals, clips, classification). At real
@@ -181,6 +192,9 @@ FRAMED_MARGIN_PX = 16.0
 """How far inside a camera's frame a crane's point must lie for the camera to be expected to see
 the crane there (``stand_place``): nearer an edge, the crane's box is cut and the pose model may
 miss it."""
+SAME_VISIT_S = 10.0
+"""A stand beginning this soon after the previous one ended is the same visit of the crane
+(module docstring, one visit, one handling): the twin's hoists take 10 s to go down alone."""
 SURE_HANDLING = 0.9
 """At a reach-in, a clip this sure of a grasp or a release decides over the crane's load: the
 load is only the pipeline's own latest primitive, and one false grasp in the yard would turn
@@ -329,6 +343,9 @@ class PipelineCounts:
     streamed: int = 0
     """Facts emitted before their proposal closed: reach-ins decided on the crane's return, and
     streaming recognition's."""
+    repeated: int = 0
+    """Decisions not emitted: the handling of the crane's previous stand, seen again in the
+    next (module docstring, one visit, one handling)."""
 
     def to_json(self) -> dict[str, int]:
         return dict(vars(self))
@@ -717,6 +734,8 @@ class SitePipeline:
         self._latest: dict[str, ActivityObserved] = {}
         """Per crane, its latest emitted primitive: its own idea of the load (the reach-in
         rule), and what the store must have folded before its word counts."""
+        self._stands: dict[str, tuple[datetime, str]] = {}
+        """Per crane, where the stand of its latest emitted primitive ended, and what it was."""
         self._visits: dict[str, tuple[datetime, str]] = {}
         """Per crane, where its latest passage fact's visit ended (the passage's end, where the
         crane came back in sight) and what it handled there."""
@@ -863,13 +882,19 @@ class SitePipeline:
     def _load(self, crane: str) -> bool | None:
         """Whether ``crane`` holds a workpiece now: the store's word where it has one (an
         operator's correction included), else the crane's latest emitted primitive."""
+        told = self._told(crane)
+        if told is not None:
+            return told
         latest = self._latest.get(crane)
-        if self.loads is not None and self._last_time is not None:
-            after = None if latest is None else latest.time
-            told = self.loads.holding(crane, self._last_time, after)
-            if told is not None:
-                return told
         return None if latest is None else latest.activity == "grasp"
+
+    def _told(self, crane: str) -> bool | None:
+        """Whether the store says ``crane`` holds a workpiece, once it has folded the crane's
+        latest emitted primitive; None where it cannot tell or there is no view of it."""
+        if self.loads is None or self._last_time is None:
+            return None
+        latest = self._latest.get(crane)
+        return self.loads.holding(crane, self._last_time, None if latest is None else latest.time)
 
     def _decide_open(self, run: Proposal, now: datetime, began: float) -> Decision | None:
         """A crane's open run decided before it closes, if it can be: a reach-in on the crane's
@@ -1023,6 +1048,9 @@ class SitePipeline:
         if visit is not None and visit == (proposal.start, decision.activity):
             # the stand it made coming back in sight is the end of that passage's visit
             return None
+        if self._seen_again(proposal, decision.activity):
+            self.counts.repeated += 1
+            return None
         fact = observed_fact(
             self.site, proposal.crane, proposal.fixes, decision, proposal.longest_hidden
         )
@@ -1060,7 +1088,18 @@ class SitePipeline:
         self.seconds.sink += time.perf_counter() - mark
         self.counts.facts += 1
         self._latest[proposal.crane] = fact
+        self._stands[proposal.crane] = (proposal.end, decision.activity)
         return record
+
+    def _seen_again(self, proposal: Proposal, activity: str) -> bool:
+        """Whether ``activity`` at ``proposal`` is the handling of the crane's previous stand
+        seen again (module docstring, one visit, one handling)."""
+        previous = self._stands.get(proposal.crane)
+        if previous is None or previous[1] != activity:
+            return False
+        if (proposal.start - previous[0]).total_seconds() > SAME_VISIT_S:
+            return False
+        return self._told(proposal.crane) == (activity == "grasp")
 
 
 def _front_seconds(seconds: StageSeconds) -> tuple[float, float, float]:

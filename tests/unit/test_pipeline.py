@@ -211,6 +211,11 @@ def run(
     return pipeline, sink, classifier, decided
 
 
+def handled(sink: CollectingSink) -> list[str]:
+    """The activities of the facts the pipeline emitted, in order."""
+    return [f.activity for f, _ in sink.facts if isinstance(f, ActivityObserved)]
+
+
 def expected_clip(camera: str, instants: Sequence[int]) -> NDArray[np.uint8]:
     picked = [instants[int(p)] for p in sample_positions(len(instants), CLIP_FRAMES)]
     return np.stack(
@@ -762,17 +767,43 @@ def test_a_reach_in_follows_the_load_the_store_gives_over_the_pipelines_own() ->
         pipeline = SitePipeline(REACH_IN, front, classifier, sink, loads=loads)
         for k in range(len(script)):
             pipeline.step(at(k), {c: image(c, k) for c in ("c1", "c2", "c3")})
-        return [f.activity for f, _ in sink.facts if isinstance(f, ActivityObserved)]
+        return handled(sink)
 
     corrected = ToldLoads(False)
     assert reach_in_with(corrected) == ["grasp", "grasp"]
-    # asked once, at the crane's return, naming the pipeline's own grasp as what it must know
-    (asked,) = corrected.asked
+    # asked at the crane's return, naming the pipeline's own grasp as what it must know (and
+    # again before the grasp there is emitted: was it the yard's grasp seen again?)
+    asked = corrected.asked[0]
     assert asked[0] == "crane-1"
     assert asked[2] is not None
     assert asked[2] < asked[1]
     # the store cannot tell (the crane in Error): the pipeline's own grasp says it holds
     assert reach_in_with(ToldLoads(None)) == ["grasp", "release"]
+
+
+def test_a_grasp_seen_again_in_the_next_stand_of_the_same_visit_is_not_emitted_twice() -> None:
+    # one far view splits a stand in two where the tongs go down: the crane's point slides
+    # along its line of sight (here 6 m down x over 3 s), and each half is called a grasp
+    split = route([(range(2, 12), YARD), (range(15, 25), (YARD[0] + 6_000.0, YARD[1]))], 28)
+
+    def grasps(loads: ToldLoads | None, script: list[Instant] = split) -> tuple[list[str], int]:
+        """The facts emitted, and how many decisions were the previous stand's seen again."""
+        sink = CollectingSink()
+        classifier = ScriptedClassifier(script=[GRASPED, GRASPED])
+        pipeline = SitePipeline(SITE, ScriptedFront(script), classifier, sink, loads=loads)
+        for k in range(len(script)):
+            pipeline.step(at(k), {c: image(c, k) for c in ("c1", "c2", "c3")})
+        assert len(classifier.calls) == 2
+        return handled(sink), pipeline.counts.repeated
+
+    # the store took the first grasp: the crane holds, and no release fits in 3 s
+    assert grasps(ToldLoads(True)) == (["grasp"], 1)
+    # the store cannot tell (the first grasp failed and waits for an operator), or has no view
+    assert grasps(ToldLoads(None)) == (["grasp", "grasp"], 0)
+    assert grasps(None) == (["grasp", "grasp"], 0)
+    # a stand begun well after the last one ended is another visit
+    later = route([(range(2, 12), YARD), (range(30, 40), (YARD[0] + 6_000.0, YARD[1]))], 44)
+    assert grasps(ToldLoads(True), later) == (["grasp", "grasp"], 0)
 
 
 LATE = REACH_IN.model_copy(
