@@ -9,16 +9,21 @@ crane 6 px wide is unsure rather than wrong, and averaging lets the closer view 
 ``representative_time(fixes)`` is t_act: the paper refines it "using kernel density estimation
 over the equipment trajectory, with the peak density indicating the most likely instant". Here
 the density is a Gaussian kernel density over the proposal's 3-D fixes (x, y, z), bandwidth
-``KDE_BANDWIDTH_MM`` per axis, evaluated at each fix, and t_act is the time of the fix where it
-peaks among the fixes at the bottom of the hoist's stroke (within ``BOTTOM_BAND_MM`` of the 10th
-percentile of z: the lowest fix alone is the one most likely to be noise). During a grasp or a
+``KDE_BANDWIDTH_MM`` per axis, evaluated at each fix; its peak among the fixes at the bottom of
+the hoist's stroke (within ``BOTTOM_BAND_MM`` of the 10th percentile of z: the lowest fix alone
+is the one most likely to be noise) finds the wait at the bottom, and t_act is the time of the
+last fix of that wait (the run of consecutive bottom fixes holding the peak). During a grasp or a
 release the crane stands while the hoist goes down, waits while the tongs close or open, and
-comes back up; the wait at the bottom is the handling. Over all the fixes the density peaks at
-the top instead, where the crane also waits before lowering and after lifting: on the twin's
-true trajectories (122 grasps and releases of 18 runs, 150 mm of noise added in x and y and
-140 mm in z, the localizer's) the unrestricted peak was a median 17 s off the handling instant,
-the bottom one 4 s (90 % within 8 s).
-Ties go to the earliest fix. Pure numpy; no I/O but reading the model.
+comes back up; the handling is done when the wait ends and the hoist starts up with the piece
+or without it. Over all the fixes the density peaks at the top instead, where the crane also
+waits before lowering and after lifting: on the twin's true trajectories (122 grasps and
+releases of 18 runs, 150 mm of noise added in x and y and 140 mm in z, the localizer's) the
+unrestricted peak was a median 17 s off the handling instant, the bottom one 4 s (90 % within
+8 s). The peak itself falls anywhere in a wait of 5-11 s; the twin's truth puts every handling
+of its validation days at the last second of the wait (77 grasps and releases, seeds 1001, 1003,
+1004), and where the crane was seen throughout, the wait's last fix was 1-2 s after it in each
+of 9 stands, where the peak was 0-10 s before it (an ad hoc replay of those days' telemetry;
+``models/activity.md``). Ties go to the earliest fix. Pure numpy; no I/O but reading the model.
 """
 
 from __future__ import annotations
@@ -140,4 +145,7 @@ def representative_time(
     density = np.exp(-0.5 * (differences**2).sum(axis=2)).sum(axis=1)
     bottom = points[:, 2] <= np.percentile(points[:, 2], 10) + bottom_band_mm
     density[~bottom] = -1.0
-    return fixes[int(np.argmax(density))].time
+    end = int(np.argmax(density))
+    while end + 1 < len(fixes) and bottom[end + 1]:
+        end += 1  # to the end of the wait the peak lies in
+    return fixes[end].time

@@ -40,11 +40,20 @@ def grasp_trajectory(top_wait_s: int = 9, bottom_wait_s: int = 7) -> list[CraneP
     return fixes
 
 
-def test_t_act_is_in_the_wait_at_the_bottom_of_the_hoist_not_at_the_top() -> None:
+def test_t_act_ends_the_wait_at_the_bottom_of_the_hoist_not_at_the_top() -> None:
     fixes = grasp_trajectory()
     t_act = representative_time(fixes)
     bottom = [f.time for f in fixes if f.z == 300.0]
-    assert bottom[0] <= t_act <= bottom[-1]
+    # the first fix on the way back up is still within the bottom band (150 mm up)
+    assert bottom[-1] <= t_act <= bottom[-1] + timedelta(seconds=2)
+
+
+def test_t_act_is_the_end_of_the_wait_the_density_peaks_in_not_of_a_stray_low_fix() -> None:
+    fixes = grasp_trajectory()
+    stray = [*fixes[:3], fix(3, 300.0, x=20_400.0), *fixes[4:]]  # one fix at the top read low
+    t_act = representative_time(stray)
+    bottom = [f.time for f in fixes if f.z == 300.0]
+    assert bottom[-1] <= t_act <= bottom[-1] + timedelta(seconds=2)
 
 
 def test_t_act_survives_noise_in_the_fixes() -> None:
@@ -55,12 +64,12 @@ def test_t_act_survives_noise_in_the_fixes() -> None:
     ]
     bottom = [f.time for f in grasp_trajectory() if f.z == 300.0]
     t_act = representative_time(fixes)
-    assert bottom[0] - timedelta(seconds=2) <= t_act <= bottom[-1] + timedelta(seconds=2)
+    assert bottom[-1] - timedelta(seconds=2) <= t_act <= bottom[-1] + timedelta(seconds=3)
 
 
-def test_a_crane_that_never_moves_has_its_t_act_at_the_first_fix() -> None:
+def test_a_crane_whose_hoist_never_moves_has_its_t_act_at_the_end_of_its_wait() -> None:
     fixes = [fix(s, 1800.0) for s in range(5)]
-    assert representative_time(fixes) == fixes[0].time  # equal density: the earliest
+    assert representative_time(fixes) == fixes[-1].time
 
 
 def test_t_act_of_no_fixes_is_an_error() -> None:
