@@ -115,7 +115,9 @@ down: on the validation day of seed 1004 (06:19) c1 alone saw crane-2 grasp at x
 slid 5 m towards c1 at the held height as the tongs went down, and the second half of the
 stand became a second grasp, which failed. Where the store cannot tell (no view of it, or the
 crane in Error), both are emitted, as before: after a false grasp that failed, the next stand's
-grasp may be the real one.
+grasp may be the real one. A passage's stand and the stand the crane makes where it came back in
+sight, which begins as the passage ends, are one visit whatever the store says (passages,
+above).
 
 Latency is kept "as if read at real pace": each emitted fact carries a ``Decision`` whose
 ``decided_at`` is the time of the frame whose step decided it plus the wall seconds that step
@@ -734,11 +736,8 @@ class SitePipeline:
         self._latest: dict[str, ActivityObserved] = {}
         """Per crane, its latest emitted primitive: its own idea of the load (the reach-in
         rule), and what the store must have folded before its word counts."""
-        self._stands: dict[str, tuple[datetime, str]] = {}
-        """Per crane, where the stand of its latest emitted primitive ended, and what it was."""
-        self._visits: dict[str, tuple[datetime, str]] = {}
-        """Per crane, where its latest passage fact's visit ended (the passage's end, where the
-        crane came back in sight) and what it handled there."""
+        self._stand_ends: dict[str, datetime] = {}
+        """Per crane, where the stand of its latest emitted primitive (``_latest``) ended."""
         self._last_time: datetime | None = None
         self._frames: Mapping[str, NDArray[np.uint8]] = {}
         """The latest step's frames: a fact's keyframes show its camera's frame as decided."""
@@ -850,7 +849,6 @@ class SitePipeline:
         if record is not None:
             self.counts.passages += 1
             self.counts.reached_in += 1
-            self._visits[stand.crane] = (passage.end, decision.activity)
         return record
 
     def _decide(
@@ -1044,10 +1042,6 @@ class SitePipeline:
         classification_s: float,
         streaming: bool,
     ) -> Decision | None:
-        visit = self._visits.get(proposal.crane)
-        if visit is not None and visit == (proposal.start, decision.activity):
-            # the stand it made coming back in sight is the end of that passage's visit
-            return None
         if self._seen_again(proposal, decision.activity):
             self.counts.repeated += 1
             return None
@@ -1088,18 +1082,21 @@ class SitePipeline:
         self.seconds.sink += time.perf_counter() - mark
         self.counts.facts += 1
         self._latest[proposal.crane] = fact
-        self._stands[proposal.crane] = (proposal.end, decision.activity)
+        self._stand_ends[proposal.crane] = proposal.end
         return record
 
     def _seen_again(self, proposal: Proposal, activity: str) -> bool:
         """Whether ``activity`` at ``proposal`` is the handling of the crane's previous stand
         seen again (module docstring, one visit, one handling)."""
-        previous = self._stands.get(proposal.crane)
-        if previous is None or previous[1] != activity:
+        latest = self._latest.get(proposal.crane)
+        if latest is None or latest.activity != activity:
             return False
-        if (proposal.start - previous[0]).total_seconds() > SAME_VISIT_S:
-            return False
-        return self._told(proposal.crane) == (activity == "grasp")
+        gap = (proposal.start - self._stand_ends[proposal.crane]).total_seconds()
+        if gap == 0.0:
+            # a passage's stand ends where the crane came back in sight, and the stand it
+            # makes there begins: the end of that visit (module docstring, passages)
+            return True
+        return gap <= SAME_VISIT_S and self._told(proposal.crane) == (activity == "grasp")
 
 
 def _front_seconds(seconds: StageSeconds) -> tuple[float, float, float]:

@@ -771,12 +771,13 @@ def test_a_reach_in_follows_the_load_the_store_gives_over_the_pipelines_own() ->
 
     corrected = ToldLoads(False)
     assert reach_in_with(corrected) == ["grasp", "grasp"]
-    # asked at the crane's return, naming the pipeline's own grasp as what it must know (and
-    # again before the grasp there is emitted: was it the yard's grasp seen again?)
-    asked = corrected.asked[0]
-    assert asked[0] == "crane-1"
+    # asked at the crane's return, naming the pipeline's own grasp as what it must know, and
+    # once more before the grasp there is emitted (was it the yard's grasp seen again?)
+    asked, again = corrected.asked
+    assert asked[0] == again[0] == "crane-1"
     assert asked[2] is not None
     assert asked[2] < asked[1]
+    assert again[2] == asked[2]  # nothing emitted between the two questions
     # the store cannot tell (the crane in Error): the pipeline's own grasp says it holds
     assert reach_in_with(ToldLoads(None)) == ["grasp", "release"]
 
