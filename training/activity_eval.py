@@ -7,6 +7,7 @@ views (``workers.activity.fuse``: the mean probability), the same accuracy table
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -17,8 +18,10 @@ from workers.activity import OnnxActivityClassifier
 from workers.clips import centre_window
 
 
-def evaluate_onnx(model: Path, clips: ClipSet, batch: int = 32) -> ActivityEvaluation:
-    classifier = OnnxActivityClassifier(Path(model))
+def evaluate_onnx(
+    model: Path, clips: ClipSet, batch: int = 32, symmetries: Sequence[str] = ()
+) -> ActivityEvaluation:
+    classifier = OnnxActivityClassifier(Path(model), symmetries=symmetries)
     rows = []
     for first in range(0, len(clips), batch):
         windows = [centre_window(c) for c in clips.crops[first : first + batch]]

@@ -41,6 +41,12 @@ from backend.domain.events import CranePosition
 from workers.clips import CLIP_FRAMES, CLIP_SIZE
 
 LABELS = ("grasp", "release", "none")
+SYMMETRIES: tuple[str, ...] = ("mirror", "reverse")
+"""What a clip may be turned by at test time without changing its truth, as training turned it:
+``mirror`` flips it left to right (the arm tips swap); ``reverse`` plays it backwards, which
+turns a grasp into a release and back. The classifier averages its probabilities over every
+combination of the symmetries it is given (``OnnxActivityClassifier(symmetries=...)``)."""
+_SWAPPED = tuple(LABELS.index(label) for label in ("release", "grasp", "none"))
 KDE_BANDWIDTH_MM = 150.0
 """Of the t_act density: about the multi-view localization's error, so noise in the fixes
 does not split one dwell into several peaks, and well under a hoist stroke (1-1.5 m)."""
@@ -63,9 +69,13 @@ class ActivityDecision:
 
 
 class OnnxActivityClassifier:
-    def __init__(self, path: Path, threads: int = 1) -> None:
+    def __init__(self, path: Path, threads: int = 1, symmetries: Sequence[str] = ()) -> None:
         import onnxruntime as ort
 
+        unknown = sorted(set(symmetries) - set(SYMMETRIES))
+        if unknown:
+            raise ValueError(f"unknown symmetry {unknown}; use {', '.join(SYMMETRIES)}")
+        self.symmetries = tuple(s for s in SYMMETRIES if s in symmetries)
         if not Path(path).is_file():
             raise ActivityModelError(f"{path}: no such activity model")
         options = ort.SessionOptions()
@@ -96,8 +106,9 @@ class OnnxActivityClassifier:
     def probabilities(
         self, views: Sequence[NDArray[np.uint8]]
     ) -> tuple[NDArray[np.float64], NDArray[np.float32]]:
-        """Per view clip (T, S, S, 3) RGB: class probabilities (V, 3) in ``LABELS`` order, and
-        the attention maps (V, T', H', W')."""
+        """Per view clip (T, S, S, 3) RGB: class probabilities (V, 3) in ``LABELS`` order, their
+        mean over the classifier's symmetries, and the attention maps (V, T', H', W') of the
+        clips as given."""
         for k, clip in enumerate(views):
             if clip.shape != (self.frames, self.size, self.size, 3) or clip.dtype != np.uint8:
                 raise ValueError(
@@ -105,9 +116,19 @@ class OnnxActivityClassifier:
                     f"({self.frames}, {self.size}, {self.size}, 3) uint8"
                 )
         batch = np.stack(views).astype(np.float32).transpose(0, 4, 1, 2, 3) / 255.0
-        probabilities, attention = self.session.run(None, {"clips": batch})
         order = [self.labels.index(label) for label in LABELS]
-        return np.asarray(probabilities, dtype=np.float64)[:, order], np.asarray(attention)
+        probabilities, attention = self.session.run(None, {"clips": batch})
+        mean = np.asarray(probabilities, dtype=np.float64)[:, order]
+        mirrors = (False, True) if "mirror" in self.symmetries else (False,)
+        reversals = (False, True) if "reverse" in self.symmetries else (False,)
+        turns = [(m, r) for m in mirrors for r in reversals if m or r]
+        for mirrored, reversed_ in turns:
+            turned = batch[:, :, :, :, ::-1] if mirrored else batch  # (V, C, T, H, W)
+            turned = turned[:, :, ::-1] if reversed_ else turned
+            (more,) = self.session.run(["probabilities"], {"clips": np.ascontiguousarray(turned)})
+            more = np.asarray(more, dtype=np.float64)[:, order]
+            mean += more[:, list(_SWAPPED)] if reversed_ else more
+        return mean / (1 + len(turns)), np.asarray(attention)
 
     def classify(self, views: Sequence[NDArray[np.uint8]]) -> ActivityDecision:
         if not views:

@@ -5,6 +5,7 @@
     forgetrace train activity --data DIR [--also-train DIR...] [--out models/activity.onnx]
                               [--variant V] ...
     forgetrace train activity-eval --data DIR [--model FILE] [--split test] [--json]
+                                   [--symmetries mirror,reverse]
     forgetrace train activity-ablation --data DIR [--epochs N] [--json FILE]
 
 ``activity-data`` generates busy twin half-hours and cuts them into labelled view clips
@@ -12,9 +13,11 @@
 ``kpga`` with lambda ``--ssim-weight``), exports it to ONNX, scores the exported file on the
 validation and test runs and writes ``<out>.training.json``; ``--also-train`` adds the training
 clips of more datasets (one cut with another proposal rule, a plant's own clips).
-``activity-eval`` scores an ONNX classifier on a split. ``activity-ablation`` trains the paper's
-Table 5 row for this backbone (plain, NST-only, KPGA with lambda 0.1, 1 and 5) with one
-configuration and prints the accuracy of each on the held-out test runs, per class and overall.
+``activity-eval`` scores an ONNX classifier on a split (``--symmetries``: averaged over
+the clips' mirror images and playing backwards, ``workers.activity.SYMMETRIES``).
+``activity-ablation`` trains the paper's Table 5 row for this backbone (plain, NST-only, KPGA
+with lambda 0.1, 1 and 5) with one configuration and prints the accuracy of each on the
+held-out test runs, per class and overall.
 Exit codes: 0, or 2 for a bad option or input (the message names it).
 """
 
@@ -98,6 +101,12 @@ def register(commands: Any) -> None:
     evaluate.add_argument("--model", type=Path, default=DEFAULT_ACTIVITY_MODEL, metavar="FILE")
     evaluate.add_argument("--split", choices=("train", "val", "test"), default="test")
     evaluate.add_argument("--json", action="store_true", help="print the figures as JSON")
+    evaluate.add_argument(
+        "--symmetries",
+        default="",
+        metavar="S[,S]",
+        help="average over these turns of each clip: mirror, reverse (none)",
+    )
     evaluate.set_defaults(handler=run_activity_eval)
 
     ablation = commands.add_parser(
@@ -262,10 +271,11 @@ def run_activity_eval(args: argparse.Namespace) -> int:
     from training.activity_eval import evaluate_onnx
     from workers.activity import ActivityModelError
 
+    symmetries = [s for s in args.symmetries.split(",") if s]
     try:
         clips = read_clips(args.data, args.split)
-        evaluation = evaluate_onnx(args.model, clips)
-    except (ActivityDataError, ActivityModelError) as exc:
+        evaluation = evaluate_onnx(args.model, clips, symmetries=symmetries)
+    except (ActivityDataError, ActivityModelError, ValueError) as exc:
         return fail(str(exc))
     figures = evaluation.to_json()
     if args.json:

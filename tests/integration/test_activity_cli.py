@@ -106,6 +106,10 @@ def test_training_exports_a_model_scored_on_the_held_out_splits(
     scores = json.loads(capsys.readouterr().out)
     assert scores["view_clips"]["count"] == len(read_clips(data, "test"))
     assert scores == record["evaluation"]["test"]
+    evaluate = ["train", "activity-eval", "--data", str(data), "--model", str(model), "--json"]
+    assert main([*evaluate, "--symmetries", "mirror,reverse"]) == 0
+    turned = json.loads(capsys.readouterr().out)
+    assert turned["view_clips"]["count"] == scores["view_clips"]["count"]
 
 
 def test_a_dataset_without_validation_runs_is_scored_on_its_test_runs(
@@ -135,6 +139,9 @@ def test_bad_options_are_refused_by_name(
     assert "lambda must not be negative" in capsys.readouterr().err
     assert main(["train", "activity-eval", "--data", str(data), "--model", str(tmp_path)]) == 2
     assert str(tmp_path) in capsys.readouterr().err
+    evaluate = ["train", "activity-eval", "--data", str(data), "--symmetries", "mirror,upside"]
+    assert main(evaluate) == 2
+    assert "unknown symmetry ['upside']" in capsys.readouterr().err
 
 
 def other_cut(dataset: Path, out: Path) -> Path:

@@ -194,6 +194,39 @@ def test_a_clip_of_the_wrong_shape_and_a_file_without_metadata_are_named(tmp_pat
         OnnxActivityClassifier(junk)
 
 
+def test_the_symmetries_average_a_clip_with_its_mirror_image_and_its_playback(
+    tmp_path: Path,
+) -> None:
+    torch.manual_seed(3)
+    net = ActivityNet(ActivityNetConfig(variant="plain", widths=(8, 8, 8, 8), stem=8)).eval()
+    model = tmp_path / "activity.onnx"
+    export_activity_onnx(net, model)
+    rng = np.random.default_rng(5)
+    clip = rng.integers(0, 256, (CLIP_FRAMES, CLIP_SIZE, CLIP_SIZE, 3), dtype=np.uint8)
+    plain = OnnxActivityClassifier(model)
+    (p,), (m,), (r,) = (
+        plain.probabilities([c])[0] for c in (clip, clip[:, :, ::-1].copy(), clip[::-1].copy())
+    )
+    grasp, release, none = 0, 1, 2
+    backwards = r[[release, grasp, none]]  # a grasp played backwards is a release
+    mirrored = OnnxActivityClassifier(model, symmetries=["mirror"])
+    np.testing.assert_allclose(mirrored.probabilities([clip])[0][0], (p + m) / 2, atol=1e-6)
+    reversed_ = OnnxActivityClassifier(model, symmetries=["reverse"])
+    (q,) = reversed_.probabilities([clip])[0]
+    np.testing.assert_allclose(q, (p + backwards) / 2, atol=1e-6)
+    both = OnnxActivityClassifier(model, symmetries=["reverse", "mirror"])
+    assert both.symmetries == ("mirror", "reverse")
+    assert both.probabilities([clip])[0][0].sum() == pytest.approx(1.0)
+    # a clip that looks the same played backwards is as much a grasp as a release
+    palindrome = np.concatenate([clip[: CLIP_FRAMES // 2], clip[: CLIP_FRAMES // 2][::-1]])
+    (q,) = reversed_.probabilities([palindrome])[0]
+    assert q[grasp] == pytest.approx(q[release], abs=1e-6)
+    # the attention drawn over the crops is that of the clip as given
+    np.testing.assert_array_equal(both.probabilities([clip])[1], plain.probabilities([clip])[1])
+    with pytest.raises(ValueError, match=r"unknown symmetry \['upside-down'\]"):
+        OnnxActivityClassifier(model, symmetries=["upside-down"])
+
+
 def test_a_clip_played_backwards_shows_the_opposite_handling() -> None:
     crops, keypoints = stored_clip(0)
     for t in range(CLIP_FRAMES):
