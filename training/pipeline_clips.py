@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 from backend.domain.events import BadEvent, iter_jsonl, parse_derived
 from backend.domain.timestamps import format_time
 from training.activity_data import ActivityDataError, ClipRecord, ViewClip
-from workers.activity import ActivityDecision
+from workers.activity import LABELS, ActivityDecision
 from workers.clips import STORED_SIDE_FACTOR, STORED_SIZE
 from workers.pipeline import Crop, SitePipeline, view_crops
 from workers.proposal import Proposal
@@ -90,10 +90,12 @@ def label_of(proposal: Proposal, handlings: Sequence[Handling]) -> Handling | st
 
 
 class _Unclassified:
-    """Stands in for the classifier: the pipeline's proposals do not depend on its answer."""
+    """Stands in for the classifier: the pipeline's proposals do not depend on its answer. It
+    answers in full, every primitive's probability, as the reach-in rule reads them all."""
 
     def classify(self, views: Sequence[NDArray[np.uint8]]) -> ActivityDecision:
-        return ActivityDecision("none", 1.0, {"none": 1.0}, tuple({"none": 1.0} for _ in views))
+        sure = {label: float(label == "none") for label in LABELS}
+        return ActivityDecision("none", 1.0, sure, tuple(dict(sure) for _ in views))
 
 
 def _keypoints(crops: Sequence[Crop]) -> NDArray[np.float32]:

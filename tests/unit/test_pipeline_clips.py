@@ -11,7 +11,15 @@ import pytest
 
 from training.activity_data import ActivityDataError, ClipRecord
 from training.activity_train import score
-from training.pipeline_clips import Handling, extract_pipeline_clips, label_of, true_handlings
+from training.pipeline_clips import (
+    Handling,
+    _Unclassified,
+    extract_pipeline_clips,
+    label_of,
+    true_handlings,
+)
+from workers.activity import LABELS
+from workers.pipeline import reach_in_decision
 from workers.proposal import Proposal
 
 T0 = datetime(2024, 10, 1, 6, 0, tzinfo=UTC)
@@ -76,3 +84,15 @@ def test_a_run_without_videos_or_readable_truth_is_named(tmp_path: Path) -> None
     (run / "truth" / "events.jsonl").write_text('{"type": "Grasp"}\n', encoding="utf-8")
     with pytest.raises(ActivityDataError, match=r"events\.jsonl: cannot read the true events"):
         true_handlings(run)
+
+
+def test_the_stand_in_classifier_answers_every_primitive_so_a_reach_in_can_be_cut() -> None:
+    # The pipeline decides a reach-in before the crane's first primitive from the likelier
+    # handling; the cut's stand-in classifier must answer that question as a real one would.
+    said = _Unclassified().classify([np.zeros((16, 64, 64, 3), np.uint8)] * 2)
+    assert set(said.probabilities) == set(LABELS)
+    assert all(set(view) == set(LABELS) for view in said.views)
+    decision = reach_in_decision(None, said)
+    assert decision is not None
+    assert decision.activity in ("grasp", "release")
+    assert decision.confidence == 0.0
