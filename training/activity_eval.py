@@ -1,7 +1,8 @@
 """Scoring an exported activity classifier on clips, through ONNX Runtime as the pipeline runs it.
 
-The same centre window the pipeline cuts (``workers.clips.centre_window``), the same fusion of
-views (``workers.activity.fuse``: the mean probability), the same accuracy tables as training's
+The same centre window the pipeline cuts (``workers.clips.centre_window``), the same
+symmetries (``workers.activity.DEFAULT_SYMMETRIES`` unless told), the same fusion of views
+(``workers.activity.fuse``: the mean probability), the same accuracy tables as training's
 (``training.activity_train.score``), so the figures in a model card are the shipped file's.
 """
 
@@ -15,11 +16,15 @@ import numpy as np
 from training.activity_data import ClipSet
 from training.activity_train import ActivityEvaluation, score
 from workers.activity import OnnxActivityClassifier
+from workers.clip_symmetries import DEFAULT_SYMMETRIES
 from workers.clips import centre_window
 
 
 def evaluate_onnx(
-    model: Path, clips: ClipSet, batch: int = 32, symmetries: Sequence[str] = ()
+    model: Path,
+    clips: ClipSet,
+    batch: int = 32,
+    symmetries: Sequence[str] = DEFAULT_SYMMETRIES,
 ) -> ActivityEvaluation:
     classifier = OnnxActivityClassifier(Path(model), symmetries=symmetries)
     rows = []

@@ -38,14 +38,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from backend.domain.events import CranePosition
+from workers.clip_symmetries import SYMMETRIES
 from workers.clips import CLIP_FRAMES, CLIP_SIZE
 
 LABELS = ("grasp", "release", "none")
-SYMMETRIES: tuple[str, ...] = ("mirror", "reverse")
-"""What a clip may be turned by at test time without changing its truth, as training turned it:
-``mirror`` flips it left to right (the arm tips swap); ``reverse`` plays it backwards, which
-turns a grasp into a release and back. The classifier averages its probabilities over every
-combination of the symmetries it is given (``OnnxActivityClassifier(symmetries=...)``)."""
 _SWAPPED = tuple(LABELS.index(label) for label in ("release", "grasp", "none"))
 KDE_BANDWIDTH_MM = 150.0
 """Of the t_act density: about the multi-view localization's error, so noise in the fixes

@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import Any
 
 from backend.cli.common import fail, positive_int
+from workers.clip_symmetries import DEFAULT_SYMMETRIES, format_symmetries
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -326,6 +327,13 @@ def register_evaluate(commands: Any) -> None:
         help="the ONNX activity classifier (default models/activity.onnx)",
     )
     parser.add_argument(
+        "--symmetries",
+        default=format_symmetries(DEFAULT_SYMMETRIES),
+        metavar="S[,S]",
+        help="the classifier averages each clip with these turns of it: mirror, reverse, or "
+        f"none (default {format_symmetries(DEFAULT_SYMMETRIES)})",
+    )
+    parser.add_argument(
         "--streaming",
         action="store_true",
         help="streaming recognition: classify open proposals and emit once confident and stable",
@@ -432,8 +440,13 @@ def run_evaluate(args: argparse.Namespace) -> int:
 
     from backend.cli.common import UsageError
     from backend.cli.sim_evaluate import EvaluateRunError, evaluate_run
+    from workers.clip_symmetries import parse_symmetries
     from workers.pipeline import StreamingSettings
 
+    try:
+        symmetries = parse_symmetries(args.symmetries)
+    except ValueError as exc:
+        return fail(f"--symmetries: {exc}")
     streaming = None
     if args.streaming:
         try:
@@ -456,6 +469,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
             args.run,
             pose_model=args.model,
             activity_model=args.activity_model,
+            symmetries=symmetries,
             streaming=streaming,
             reach_ins_on_return=not args.reach_ins_at_close,
             tolerances_s=args.tolerances,

@@ -87,6 +87,7 @@ from sim.operator import (
 )
 from sim.recording import RecordingError, read_run
 from workers.activity import ActivityDecision, ActivityModelError, OnnxActivityClassifier
+from workers.clip_symmetries import DEFAULT_SYMMETRIES
 from workers.pipeline import (
     ActivityClassifier,
     Decision,
@@ -138,6 +139,9 @@ class RunEvaluation:
     shop_s: float
     streaming: bool
     reach_ins_on_return: bool
+    symmetries: tuple[str, ...] | None
+    """The classifier's test-time turns (``workers.clip_symmetries``); None: a classifier given
+    by the caller, whose own they are."""
     corrections: list[CraneRecovered]
     suggestion_checks: list[SuggestionCheck]
     """Per correction, whether the API's suggestions offered it, and at which rank."""
@@ -173,6 +177,7 @@ class RunEvaluation:
         out["pipeline"] = {
             "streaming": self.streaming,
             "reach_ins_on_return": self.reach_ins_on_return,
+            "symmetries": None if self.symmetries is None else list(self.symmetries),
             **self.counts.to_json(),
             "rejected_facts": self.rejected,
         }
@@ -379,6 +384,7 @@ def evaluate_run(
     *,
     pose_model: Path = Path("models/pose.onnx"),
     activity_model: Path = Path("models/activity.onnx"),
+    symmetries: Sequence[str] = DEFAULT_SYMMETRIES,
     streaming: StreamingSettings | None = None,
     reach_ins_on_return: bool = True,
     tolerances_s: Iterable[float] = DEFAULT_TOLERANCES_S,
@@ -422,9 +428,12 @@ def evaluate_run(
         registered = mes_facts(facts_path)
     except FeedError as exc:
         raise EvaluateRunError(str(exc)) from exc
+    given_classifier = classifier is not None
     try:
         estimator = estimator or pipeline_estimator(pose_model, threads)
-        classifier = classifier or OnnxActivityClassifier(activity_model, threads)
+        classifier = classifier or OnnxActivityClassifier(
+            activity_model, threads, symmetries=symmetries
+        )
     except (PoseModelError, ActivityModelError) as exc:
         raise EvaluateRunError(str(exc)) from exc
 
@@ -483,6 +492,7 @@ def evaluate_run(
         shop_s=shop_s,
         streaming=streaming is not None,
         reach_ins_on_return=reach_ins_on_return,
+        symmetries=None if given_classifier else tuple(symmetries),
         corrections=made,
         suggestion_checks=checks,
         operator_delay_s=operator_delay_s if operator is not None else None,

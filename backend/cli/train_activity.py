@@ -5,7 +5,7 @@
     forgetrace train activity --data DIR [--also-train DIR...] [--out models/activity.onnx]
                               [--variant V] ...
     forgetrace train activity-eval --data DIR [--model FILE] [--split test] [--json]
-                                   [--symmetries mirror,reverse]
+                                   [--symmetries mirror|reverse|mirror,reverse|none]
     forgetrace train activity-ablation --data DIR [--epochs N] [--json FILE]
 
 ``activity-data`` generates busy twin half-hours and cuts them into labelled view clips
@@ -13,8 +13,9 @@
 ``kpga`` with lambda ``--ssim-weight``), exports it to ONNX, scores the exported file on the
 validation and test runs and writes ``<out>.training.json``; ``--also-train`` adds the training
 clips of more datasets (one cut with another proposal rule, a plant's own clips).
-``activity-eval`` scores an ONNX classifier on a split (``--symmetries``: averaged over
-the clips' mirror images and playing backwards, ``workers.activity.SYMMETRIES``).
+``activity-eval`` scores an ONNX classifier on a split (``--symmetries``: each clip averaged
+with its mirror image, played backwards, both or neither; the pipeline's by default,
+``workers.activity.DEFAULT_SYMMETRIES``).
 ``activity-ablation`` trains the paper's Table 5 row for this backbone (plain, NST-only, KPGA
 with lambda 0.1, 1 and 5) with one configuration and prints the accuracy of each on the
 held-out test runs, per class and overall.
@@ -36,6 +37,7 @@ from typing import Any
 
 from backend.cli.common import fail, positive_int
 from backend.cli.sim import duration_argument
+from workers.clip_symmetries import DEFAULT_SYMMETRIES, format_symmetries
 
 DEFAULT_ACTIVITY_MODEL = Path("models/activity.onnx")
 ABLATION: tuple[tuple[str, str, float], ...] = (
@@ -103,9 +105,10 @@ def register(commands: Any) -> None:
     evaluate.add_argument("--json", action="store_true", help="print the figures as JSON")
     evaluate.add_argument(
         "--symmetries",
-        default="",
+        default=format_symmetries(DEFAULT_SYMMETRIES),
         metavar="S[,S]",
-        help="average over these turns of each clip: mirror, reverse (none)",
+        help="average each clip with these turns of it: mirror, reverse, or none "
+        f"(default {format_symmetries(DEFAULT_SYMMETRIES)}, the pipeline's)",
     )
     evaluate.set_defaults(handler=run_activity_eval)
 
@@ -270,12 +273,16 @@ def run_activity_eval(args: argparse.Namespace) -> int:
     from training.activity_data import ActivityDataError, read_clips
     from training.activity_eval import evaluate_onnx
     from workers.activity import ActivityModelError
+    from workers.clip_symmetries import parse_symmetries
 
-    symmetries = [s for s in args.symmetries.split(",") if s]
+    try:
+        symmetries = parse_symmetries(args.symmetries)
+    except ValueError as exc:
+        return fail(f"--symmetries: {exc}")
     try:
         clips = read_clips(args.data, args.split)
         evaluation = evaluate_onnx(args.model, clips, symmetries=symmetries)
-    except (ActivityDataError, ActivityModelError, ValueError) as exc:
+    except (ActivityDataError, ActivityModelError) as exc:
         return fail(str(exc))
     figures = evaluation.to_json()
     if args.json:

@@ -141,7 +141,7 @@ def test_bad_options_are_refused_by_name(
     assert str(tmp_path) in capsys.readouterr().err
     evaluate = ["train", "activity-eval", "--data", str(data), "--symmetries", "mirror,upside"]
     assert main(evaluate) == 2
-    assert "unknown symmetry ['upside']" in capsys.readouterr().err
+    assert "--symmetries: symmetries 'mirror,upside'" in capsys.readouterr().err
 
 
 def other_cut(dataset: Path, out: Path) -> Path:

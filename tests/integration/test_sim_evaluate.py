@@ -32,6 +32,7 @@ from backend.domain.events import (
 )
 from backend.sites import load_site
 from tests.sim_run import SHORT_RUN_S
+from workers.clip_symmetries import DEFAULT_SYMMETRIES
 from workers.pipeline import Decision
 
 POSE_MODEL = Path(__file__).resolve().parents[2] / "models" / "pose.onnx"
@@ -89,6 +90,7 @@ def test_the_pipeline_produced_telemetry_proposals_and_facts(
     counts = report["pipeline"]
     assert counts["streaming"] is False
     assert counts["reach_ins_on_return"] is True
+    assert counts["symmetries"] == list(DEFAULT_SYMMETRIES)
     assert counts["positions"] > 60
     assert counts["proposals"] >= 1
     assert counts["classified"] >= 1
@@ -256,6 +258,9 @@ def test_missing_inputs_are_refused_naming_the_file(
     (tmp_path / "cameras").mkdir()
     assert main(["sim", "evaluate", str(tmp_path)]) == 2
     assert str(tmp_path / "site.yaml") in capsys.readouterr().err
+
+    assert main([*argv, "--symmetries", "mirror,sideways"]) == 2
+    assert "--symmetries: symmetries 'mirror,sideways'" in capsys.readouterr().err
 
 
 def test_outputs_that_cannot_be_written_are_refused_before_the_run(

@@ -171,7 +171,7 @@ def test_a_short_training_learns_an_easy_task_and_the_onnx_file_agrees(tmp_path:
     model = tmp_path / "activity.onnx"
     export_activity_onnx(net, model)
     assert evaluate_onnx(model, clips).views.overall == 1.0
-    classifier = OnnxActivityClassifier(model)
+    classifier = OnnxActivityClassifier(model, symmetries=())
     with torch.no_grad():
         reference = torch.softmax(net(clip_tensor([clips.crops[0][:, 8:72, 8:72]])).logits, 1)
     ours, attention = classifier.probabilities([clips.crops[0][:, 8:72, 8:72]])
@@ -203,7 +203,7 @@ def test_the_symmetries_average_a_clip_with_its_mirror_image_and_its_playback(
     export_activity_onnx(net, model)
     rng = np.random.default_rng(5)
     clip = rng.integers(0, 256, (CLIP_FRAMES, CLIP_SIZE, CLIP_SIZE, 3), dtype=np.uint8)
-    plain = OnnxActivityClassifier(model)
+    plain = OnnxActivityClassifier(model, symmetries=())
     (p,), (m,), (r,) = (
         plain.probabilities([c])[0] for c in (clip, clip[:, :, ::-1].copy(), clip[::-1].copy())
     )
