@@ -1,7 +1,7 @@
 """Scoring an exported activity classifier on clips, through ONNX Runtime as the pipeline runs it.
 
 The same centre window the pipeline cuts (``workers.clips.centre_window``), the same
-symmetries (``workers.activity.DEFAULT_SYMMETRIES`` unless told), the same fusion of views
+symmetries (``workers.clip_symmetries.DEFAULT_SYMMETRIES`` unless told), the same fusion of views
 (``workers.activity.fuse``: the mean probability), the same accuracy tables as training's
 (``training.activity_train.score``), so the figures in a model card are the shipped file's.
 """

@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from backend.domain.events import CranePosition
-from workers.clip_symmetries import SYMMETRIES
+from workers.clip_symmetries import DEFAULT_SYMMETRIES, SYMMETRIES
 from workers.clips import CLIP_FRAMES, CLIP_SIZE
 
 LABELS = ("grasp", "release", "none")
@@ -65,13 +65,19 @@ class ActivityDecision:
 
 
 class OnnxActivityClassifier:
-    def __init__(self, path: Path, threads: int = 1, symmetries: Sequence[str] = ()) -> None:
+    def __init__(
+        self, path: Path, threads: int = 1, symmetries: Sequence[str] = DEFAULT_SYMMETRIES
+    ) -> None:
         import onnxruntime as ort
 
         unknown = sorted(set(symmetries) - set(SYMMETRIES))
         if unknown:
             raise ValueError(f"unknown symmetry {unknown}; use {', '.join(SYMMETRIES)}")
         self.symmetries = tuple(s for s in SYMMETRIES if s in symmetries)
+        mirrors = (False, True) if "mirror" in self.symmetries else (False,)
+        reversals = (False, True) if "reverse" in self.symmetries else (False,)
+        self._turns = [(m, r) for m in mirrors for r in reversals if m or r]
+        """(mirrored, reversed) of each turned copy classified beside the clip itself."""
         if not Path(path).is_file():
             raise ActivityModelError(f"{path}: no such activity model")
         options = ort.SessionOptions()
@@ -115,16 +121,13 @@ class OnnxActivityClassifier:
         order = [self.labels.index(label) for label in LABELS]
         probabilities, attention = self.session.run(None, {"clips": batch})
         mean = np.asarray(probabilities, dtype=np.float64)[:, order]
-        mirrors = (False, True) if "mirror" in self.symmetries else (False,)
-        reversals = (False, True) if "reverse" in self.symmetries else (False,)
-        turns = [(m, r) for m in mirrors for r in reversals if m or r]
-        for mirrored, reversed_ in turns:
+        for mirrored, reversed_ in self._turns:
             turned = batch[:, :, :, :, ::-1] if mirrored else batch  # (V, C, T, H, W)
             turned = turned[:, :, ::-1] if reversed_ else turned
             (more,) = self.session.run(["probabilities"], {"clips": np.ascontiguousarray(turned)})
             more = np.asarray(more, dtype=np.float64)[:, order]
             mean += more[:, list(_SWAPPED)] if reversed_ else more
-        return mean / (1 + len(turns)), np.asarray(attention)
+        return mean / (1 + len(self._turns)), np.asarray(attention)
 
     def classify(self, views: Sequence[NDArray[np.uint8]]) -> ActivityDecision:
         if not views:

@@ -17,8 +17,9 @@ combination of the symmetries it is given (``OnnxActivityClassifier(symmetries=.
 DEFAULT_SYMMETRIES: tuple[str, ...] = ()
 """The pipeline's: none. Averaged with its mirror image, the shipped classifier called more of
 the validation days' clips right (handling, seeds 211 and 212), but end to end, on the 2-hour
-validation days, the few stands it then called otherwise were near ties that it called wrongly,
-and the Fails rose (``models/activity.md``). The option stays for measuring a classifier."""
+validation days, the few stands it then called otherwise were near ties that went both ways,
+and the sum was worse: more Fails on seed 1003, lower EDA on seed 1004 (``models/activity.md``).
+The option stays for measuring a classifier."""
 
 
 def parse_symmetries(text: str) -> tuple[str, ...]:

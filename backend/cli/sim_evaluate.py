@@ -140,8 +140,8 @@ class RunEvaluation:
     streaming: bool
     reach_ins_on_return: bool
     symmetries: tuple[str, ...] | None
-    """The classifier's test-time turns (``workers.clip_symmetries``); None: a classifier given
-    by the caller, whose own they are."""
+    """The classifier's test-time turns (``workers.clip_symmetries``); None: a classifier of
+    another kind, given by the caller."""
     corrections: list[CraneRecovered]
     suggestion_checks: list[SuggestionCheck]
     """Per correction, whether the API's suggestions offered it, and at which rank."""
@@ -428,7 +428,6 @@ def evaluate_run(
         registered = mes_facts(facts_path)
     except FeedError as exc:
         raise EvaluateRunError(str(exc)) from exc
-    given_classifier = classifier is not None
     try:
         estimator = estimator or pipeline_estimator(pose_model, threads)
         classifier = classifier or OnnxActivityClassifier(
@@ -492,7 +491,9 @@ def evaluate_run(
         shop_s=shop_s,
         streaming=streaming is not None,
         reach_ins_on_return=reach_ins_on_return,
-        symmetries=None if given_classifier else tuple(symmetries),
+        symmetries=classifier.symmetries
+        if isinstance(classifier, OnnxActivityClassifier)
+        else None,
         corrections=made,
         suggestion_checks=checks,
         operator_delay_s=operator_delay_s if operator is not None else None,

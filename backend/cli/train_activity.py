@@ -15,7 +15,7 @@ validation and test runs and writes ``<out>.training.json``; ``--also-train`` ad
 clips of more datasets (one cut with another proposal rule, a plant's own clips).
 ``activity-eval`` scores an ONNX classifier on a split (``--symmetries``: each clip averaged
 with its mirror image, played backwards, both or neither; the pipeline's by default,
-``workers.activity.DEFAULT_SYMMETRIES``).
+``workers.clip_symmetries.DEFAULT_SYMMETRIES``).
 ``activity-ablation`` trains the paper's Table 5 row for this backbone (plain, NST-only, KPGA
 with lambda 0.1, 1 and 5) with one configuration and prints the accuracy of each on the
 held-out test runs, per class and overall.

@@ -30,6 +30,7 @@ from training.activity_train import (
     train_activity,
 )
 from workers.activity import ActivityModelError, OnnxActivityClassifier
+from workers.clip_symmetries import DEFAULT_SYMMETRIES
 from workers.clips import CLIP_FRAMES, CLIP_SIZE, STORED_SIZE
 
 
@@ -216,6 +217,8 @@ def test_the_symmetries_average_a_clip_with_its_mirror_image_and_its_playback(
     np.testing.assert_allclose(q, (p + backwards) / 2, atol=1e-6)
     both = OnnxActivityClassifier(model, symmetries=["reverse", "mirror"])
     assert both.symmetries == ("mirror", "reverse")
+    # unless told, the classifier turns clips as the pipeline's default says
+    assert OnnxActivityClassifier(model).symmetries == DEFAULT_SYMMETRIES
     assert both.probabilities([clip])[0][0].sum() == pytest.approx(1.0)
     # a clip that looks the same played backwards is as much a grasp as a release
     palindrome = np.concatenate([clip[: CLIP_FRAMES // 2], clip[: CLIP_FRAMES // 2][::-1]])
