@@ -81,7 +81,7 @@ class ViewClip:
     """(T, 3, 3): gripper centre, left and right arm tip; x, y in crop pixels, visibility."""
 
 
-def _visible_crane(frame: RecordedFrame, crane: str, width: int, height: int) -> Annotation | None:
+def visible_crane(frame: RecordedFrame, crane: str, width: int, height: int) -> Annotation | None:
     if frame.status != "ok":
         return None
     annotation = frame.crane(crane)
@@ -120,7 +120,7 @@ def _camera_clips(
         seen = []
         for frame in camera.frames:
             if interval.start <= frame.time <= interval.end:
-                annotation = _visible_crane(frame, interval.crane, width, height)
+                annotation = visible_crane(frame, interval.crane, width, height)
                 if annotation is not None:
                     seen.append((frame.index, annotation))
         if len(seen) >= MIN_VIEW_FRAMES:
@@ -182,6 +182,16 @@ PIPELINE_SHARD_PREFIX: Final = "pipeline-"
 """``pipeline-<run>``: the shard of a run's clips as the live pipeline cuts them."""
 
 
+def check_splits(runs: Mapping[str, Path], splits: Mapping[str, str]) -> None:
+    """Every run has a split, and every split is one of ``SPLITS``; else a ValueError names it."""
+    unknown = sorted(set(splits.values()) - set(SPLITS))
+    if unknown:
+        raise ValueError(f"unknown split(s) {unknown}; use {', '.join(SPLITS)}")
+    missing = sorted(set(runs) - set(splits))
+    if missing:
+        raise ValueError(f"no split given for run(s) {', '.join(missing)}")
+
+
 def export_activity_dataset(
     runs: Mapping[str, Path],
     out_dir: Path,
@@ -192,12 +202,7 @@ def export_activity_dataset(
     """One shard per run, and ``dataset.json`` naming each run's split; returns the summary.
     With ``pipeline_clips`` (``training.pipeline_clips``), each run also gets a shard
     ``pipeline-<run>`` of the clips the pipeline cuts from it, in the run's split."""
-    unknown = sorted(set(splits.values()) - set(SPLITS))
-    if unknown:
-        raise ValueError(f"unknown split(s) {unknown}; use {', '.join(SPLITS)}")
-    missing = sorted(set(runs) - set(splits))
-    if missing:
-        raise ValueError(f"no split given for run(s) {', '.join(missing)}")
+    check_splits(runs, splits)
     counts: dict[str, dict[str, int]] = {}
     shard_splits: dict[str, str] = {}
     for name, path in runs.items():

@@ -28,7 +28,6 @@ of 9 stands, where the peak was 0-10 s before it (an ad hoc replay of those days
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime
@@ -40,6 +39,7 @@ from numpy.typing import NDArray
 from backend.domain.events import CranePosition
 from workers.clip_symmetries import DEFAULT_SYMMETRIES, SYMMETRIES
 from workers.clips import CLIP_FRAMES, CLIP_SIZE
+from workers.onnx_models import open_classifier
 
 LABELS = ("grasp", "release", "none")
 _SWAPPED = tuple(LABELS.index(label) for label in ("release", "grasp", "none"))
@@ -68,8 +68,6 @@ class OnnxActivityClassifier:
     def __init__(
         self, path: Path, threads: int = 1, symmetries: Sequence[str] = DEFAULT_SYMMETRIES
     ) -> None:
-        import onnxruntime as ort
-
         unknown = sorted(set(symmetries) - set(SYMMETRIES))
         if unknown:
             raise ValueError(f"unknown symmetry {unknown}; use {', '.join(SYMMETRIES)}")
@@ -78,21 +76,9 @@ class OnnxActivityClassifier:
         reversals = (False, True) if "reverse" in self.symmetries else (False,)
         self._turns = [(m, r) for m in mirrors for r in reversals if m or r]
         """(mirrored, reversed) of each turned copy classified beside the clip itself."""
-        if not Path(path).is_file():
-            raise ActivityModelError(f"{path}: no such activity model")
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = threads
-        options.inter_op_num_threads = 1
-        try:
-            self.session = ort.InferenceSession(
-                str(path), options, providers=["CPUExecutionProvider"]
-            )
-        except Exception as exc:  # onnxruntime raises its own untyped errors
-            raise ActivityModelError(f"{path}: not a usable ONNX model ({exc})") from exc
-        raw = self.session.get_modelmeta().custom_metadata_map.get("forgetrace_activity")
-        if raw is None:
-            raise ActivityModelError(f"{path}: no forgetrace_activity metadata")
-        meta = json.loads(raw)
+        self.session, meta = open_classifier(
+            path, threads, "activity", "forgetrace_activity", ActivityModelError
+        )
         self.labels: tuple[str, ...] = tuple(meta["labels"])
         self.frames = int(meta["frames"])
         self.size = int(meta["size"])

@@ -71,6 +71,11 @@ def time_option(text: str, option: str) -> datetime:
         raise UsageError(f"{option}: {exc}") from exc
 
 
+def train_log(message: str) -> None:
+    """A ``forgetrace train`` progress line, on stderr at once (training runs for minutes)."""
+    print(f"forgetrace train: {message}", file=sys.stderr, flush=True)
+
+
 def fail(message: str) -> int:
     print(f"forgetrace: {message}", file=sys.stderr)
     return 2

@@ -7,6 +7,7 @@
         [--json]
     forgetrace train activity-data | activity | activity-eval | activity-ablation
       (backend.cli.train_activity)
+    forgetrace train carry-data | carry | carry-eval (backend.cli.train_carry)
 
 ``pose-data`` generates one twin day per seed, each under its own light and noise, and exports
 them as one YOLO-pose dataset (``training.pose_runs``). ``pose`` trains the pose network on it
@@ -22,14 +23,13 @@ from __future__ import annotations
 import argparse
 import json
 import re
-import sys
 import time
 from dataclasses import asdict
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from backend.cli.common import fail, positive_int
+from backend.cli.common import fail, positive_int, train_log
 from backend.cli.sim import duration_argument
 
 DEFAULT_MODEL = Path("models/pose.onnx")
@@ -72,9 +72,10 @@ def register(subparsers: Any) -> None:
     register_pose_data(commands)
     register_pose(commands)
     register_pose_eval(commands)
-    from backend.cli import train_activity
+    from backend.cli import train_activity, train_carry
 
     train_activity.register(commands)
+    train_carry.register(commands)
 
 
 def register_pose_data(commands: Any) -> None:
@@ -127,7 +128,7 @@ def run_pose_data(args: argparse.Namespace) -> int:
     if EVALUATION_SEED in recipe.seeds:
         return fail(f"--seeds: {EVALUATION_SEED} is the held-out evaluation day; leave it out")
     try:
-        summary = build_pose_dataset(recipe, args.out, workers=args.workers, log=_log)
+        summary = build_pose_dataset(recipe, args.out, workers=args.workers, log=train_log)
     except DatasetError as exc:
         return fail(str(exc))
     print(json.dumps(summary.to_json(), indent=2))
@@ -172,7 +173,7 @@ def run_pose(args: argparse.Namespace) -> int:
     config = TrainConfig(**_given(given))
     started = datetime.now(UTC)
     try:
-        result = train_pose(args.data, work, config, log=_log)
+        result = train_pose(args.data, work, config, log=train_log)
     except (PoseDataError, ValueError) as exc:
         return fail(str(exc))
     clock = time.perf_counter()
@@ -238,7 +239,3 @@ def run_pose_eval(args: argparse.Namespace) -> int:
     from training.pose_eval import command
 
     return command(args)
-
-
-def _log(message: str) -> None:
-    print(f"forgetrace train: {message}", file=sys.stderr, flush=True)

@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import asdict
@@ -35,7 +34,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from backend.cli.common import fail, positive_int
+from backend.cli.common import fail, positive_int, train_log
 from backend.cli.sim import duration_argument
 from workers.clip_symmetries import DEFAULT_SYMMETRIES, format_symmetries
 
@@ -142,10 +141,6 @@ def _training_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, metavar="N", help="seed of everything random")
 
 
-def _log(message: str) -> None:
-    print(f"forgetrace train: {message}", file=sys.stderr, flush=True)
-
-
 def run_activity_data(args: argparse.Namespace) -> int:
     from sim.scenario import ScenarioError
     from training.activity_data import ActivityDataError
@@ -164,7 +159,10 @@ def run_activity_data(args: argparse.Namespace) -> int:
         if not args.pipeline_clips.is_file():
             return fail(f"--pipeline-clips {args.pipeline_clips}: no such pose model")
         cut = functools.partial(
-            extract_pipeline_clips, pose_model=args.pipeline_clips, threads=args.threads, log=_log
+            extract_pipeline_clips,
+            pose_model=args.pipeline_clips,
+            threads=args.threads,
+            log=train_log,
         )
     try:
         record = build_activity_dataset(
@@ -173,7 +171,7 @@ def run_activity_data(args: argparse.Namespace) -> int:
             workers=args.workers,
             reuse=args.reuse,
             extra_train=args.train_runs,
-            log=_log,
+            log=train_log,
             pipeline_clips=cut,
         )
     except (ValueError, ScenarioError, ActivityDataError, PoseModelError, SourceError) as exc:
@@ -242,7 +240,7 @@ def _train_and_export(
     also = "".join(f" {path}" for path in also_train)
     started = datetime.now(UTC)
     clock = time.perf_counter()
-    net = train_activity(train, config, log=_log)
+    net = train_activity(train, config, log=train_log)
     seconds = time.perf_counter() - clock
     export_activity_onnx(net, out)
     scores = {split: evaluate_onnx(out, clips).to_json() for split, clips in held_out.items()}
@@ -307,7 +305,7 @@ def run_activity_ablation(args: argparse.Namespace) -> int:
     order = sorted(ABLATION, key=lambda row: row[0] != SHIPPED_ROW)
     for name, variant, weight in order:
         config = _config(args, variant, weight)
-        _log(f"ablation: {name}")
+        train_log(f"ablation: {name}")
         if args.models is not None:
             out = args.models / f"activity-{_slug(name)}.onnx"
             record = _train_and_export(
@@ -318,7 +316,7 @@ def run_activity_ablation(args: argparse.Namespace) -> int:
             figures["model"] = str(out)
         else:
             clock = time.perf_counter()
-            net = train_activity(train, config, log=_log)
+            net = train_activity(train, config, log=train_log)
             figures = evaluate(net, test).to_json()
             figures["training_seconds"] = round(time.perf_counter() - clock, 1)
         figures["config"] = asdict(config)
