@@ -15,7 +15,7 @@ this instant" (``before``) and "just after" (``after``): the mean log-odds over 
 nearest time steps that saw the crane on that side, no further than ``horizon_s`` away (all
 views of one step count, so two cameras that agree weigh more than one), and a verdict only
 when that mean is at least ``sure_log_odds`` either way. One crop is wrong about one time in
-25 on a held-out day; three steps rarely are (``models/carry.md``).
+20 on the held-out days; the witness was right in every verdict it gave (``models/carry.md``).
 
 Pure but for reading the model.
 """

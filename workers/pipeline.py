@@ -125,6 +125,20 @@ had spent up to the decision (decoding, perception, proposals, clips, classifica
 pace, a pipeline faster than real time finishes each step before the next frame arrives, so that
 is when the fact would be committed.
 
+The carry witness (``carry``: a carry classifier, off unless given; ``workers.carrying``): every
+crane crop the pipeline cuts is also asked whether the crane carries a workpiece, and the
+witness keeps those sightings. It has its say twice:
+
+- The reach-in rule's load is what the witness saw the crane carry just before the stand
+  began, where it is sure; else the store's word, as above. A missed grasp no longer turns
+  every later reach-in of that crane round.
+- A stand the cameras saw whose clip calls it none, or a handling its crane's load before the
+  stand rules out (a grasp by a crane that came carrying), is held until the witness has seen
+  the crane leave (``WITNESS_WAIT_S`` at most). If it came empty and left carrying,
+  the stand was a grasp; carrying and empty, a release; the same both ways, nothing. If the
+  witness cannot tell by then, the clip decides, as without it. A stand whose clip fits the load
+  it came with is emitted at once: the witness costs the facts it does not change no latency.
+
 Each emitted fact's ``Decision`` carries its keyframes (``workers.evidence``: per view, the crop
 nearest t_act and the whole frame of the deciding step) unless ``keep_evidence`` is off.
 
@@ -150,6 +164,7 @@ from numpy.typing import NDArray
 from backend.domain.events import ActivityObserved, CranePosition, keyed_event_id
 from backend.domain.site import Site
 from workers.activity import ActivityDecision, representative_time
+from workers.carrying import CarryWitness, Sighting, implied_handling
 from workers.clips import (
     CLIP_FRAMES,
     CLIP_SIZE,
@@ -202,12 +217,22 @@ SURE_HANDLING = 0.9
 load is only the pipeline's own latest primitive, and one false grasp in the yard would turn
 every reach-in after it the wrong way round. On the twin's validation days no reach-in clip
 this sure named the wrong one of the two."""
+WITNESS_WAIT_S = 10.0
+"""How long a stand held for the carry witness waits for it to see the crane leave: the
+witness needs ``workers.carrying.WINDOW_STEPS`` sightings, and a crane that drives out of
+every view for longer is decided by its clip."""
 
 
 class ActivityClassifier(Protocol):
     """Labels one proposal from its view clips (``workers.activity.OnnxActivityClassifier``)."""
 
     def classify(self, views: Sequence[NDArray[np.uint8]]) -> ActivityDecision: ...
+
+
+class CarryClassifier(Protocol):
+    """``workers.carrying.OnnxCarryClassifier``'s interface."""
+
+    def probabilities(self, crops: Sequence[NDArray[np.uint8]]) -> NDArray[np.float64]: ...
 
 
 class Perception(Protocol):
@@ -294,6 +319,8 @@ class PipelineSeconds:
     clips: float = 0.0
     """Cutting crops every step and assembling clips."""
     classification: float = 0.0
+    carry: float = 0.0
+    """The carry classifier on every crop (the carry witness; 0 without it)."""
     sink: float = 0.0
     steps: int = 0
     frames: int = 0
@@ -308,6 +335,7 @@ class PipelineSeconds:
             + self.proposal
             + self.clips
             + self.classification
+            + self.carry
             + self.sink
         )
 
@@ -315,6 +343,7 @@ class PipelineSeconds:
         stages = ("decode", "pose", "tracking", "localization", "proposal", "clips")
         out: dict[str, float | int] = {s: round(getattr(self, s), 3) for s in stages}
         out["classification"] = round(self.classification, 3)
+        out["carry"] = round(self.carry, 3)
         out["sink"] = round(self.sink, 3)
         out["total"] = round(self.total, 3)
         out["steps"], out["frames"] = self.steps, self.frames
@@ -348,6 +377,12 @@ class PipelineCounts:
     repeated: int = 0
     """Decisions not emitted: the handling of the crane's previous stand, seen again in the
     next (module docstring, one visit, one handling)."""
+    held: int = 0
+    """Stands held for the carry witness (module docstring, the carry witness)."""
+    witnessed: int = 0
+    """Of those, facts emitted as the crane's loads before and after said, against its clip."""
+    witness_none: int = 0
+    """Of those, handlings the clip called that the loads before and after ruled out."""
 
     def to_json(self) -> dict[str, int]:
         return dict(vars(self))
@@ -684,6 +719,27 @@ class _Streamed:
 
 
 @dataclass(frozen=True)
+class _Held:
+    """A closed stand waiting for the carry witness to see its crane leave."""
+
+    proposal: Proposal
+    decision: ActivityDecision | None
+    """The clip's decision, if the stand had a clip."""
+    cameras: tuple[str, ...]
+    clip_s: float
+    classification_s: float
+    before: bool
+    """What the witness saw the crane carry as it came."""
+
+
+def fits_load(decision: ActivityDecision | None, before: bool) -> bool:
+    """Whether ``decision`` is a handling a crane that came carrying (or not) can do."""
+    if decision is None or decision.activity not in EMITTED:
+        return False
+    return (decision.activity == "grasp") != before
+
+
+@dataclass(frozen=True)
 class StepResult:
     perceived: PerceptionStep
     proposals: tuple[Proposal, ...]
@@ -720,8 +776,19 @@ class SitePipeline:
     crop_side_factor: float = SIDE_FACTOR
     """How crops are cut: the classifier's input unless the pipeline's own clips are being
     kept as training data (``training.pipeline_clips``: the wider stored window)."""
+    carry: CarryClassifier | None = None
+    """The carry witness's classifier (module docstring, the carry witness); None: no witness."""
 
     def __post_init__(self) -> None:
+        if self.carry is not None and (
+            self.crop_size != CLIP_SIZE or self.crop_side_factor != SIDE_FACTOR
+        ):
+            raise ValueError(
+                "the carry witness reads the classifier's crops; it cannot run while the "
+                f"pipeline cuts {self.crop_size} px crops at {self.crop_side_factor:g} x the box"
+            )
+        self.witness = CarryWitness()
+        self._held: list[_Held] = []
         thresholds = self.site.thresholds
         self.proposals = ProposalTracker(
             thresholds.theta_mm,
@@ -762,12 +829,15 @@ class SitePipeline:
         self._frames = frames
 
         mark = time.perf_counter()
-        for crane, by_camera in crane_crops(
-            perceived, frames, self.crop_size, self.crop_side_factor
-        ).items():
+        cut = crane_crops(perceived, frames, self.crop_size, self.crop_side_factor)
+        for crane, by_camera in cut.items():
             for camera, item in by_camera.items():
                 self.crops.add(crane, camera, item)
         seconds.clips += time.perf_counter() - mark
+        if self.carry is not None:
+            mark = time.perf_counter()
+            self._witness_step(time_, cut, self.carry)
+            seconds.carry += time.perf_counter() - mark
 
         mark = time.perf_counter()
         self.sink.positions(perceived.positions)
@@ -785,6 +855,7 @@ class SitePipeline:
         seconds.proposal += time.perf_counter() - mark
 
         decisions = [d for p in closed if (d := self._closed(p, time_, began)) is not None]
+        decisions.extend(self._witnessed(time_, began))
         runs = {crane: self.proposals.open_run(crane) for crane in self._last_fix}
         if self.streaming is not None or self.reach_ins_on_return:
             decisions.extend(
@@ -795,7 +866,9 @@ class SitePipeline:
             )
         for crane, last in self._last_fix.items():
             run = runs[crane]
-            self.crops.forget_before(crane, run.start if run is not None else last)
+            # a stand held for the witness keeps its crops for its fact's keyframes
+            held = [h.proposal.start for h in self._held if h.proposal.crane == crane]
+            self.crops.forget_before(crane, min([run.start if run is not None else last, *held]))
         return StepResult(perceived, tuple(closed), tuple(decisions))
 
     def finish(self) -> list[Decision]:
@@ -806,6 +879,7 @@ class SitePipeline:
         closed = self.proposals.close_all()
         last = self._last_time
         decisions = [d for p in closed if (d := self._closed(p, last, began)) is not None]
+        decisions.extend(self._witnessed(last, began, final=True))
         self._streamed.clear()
         return decisions
 
@@ -826,6 +900,13 @@ class SitePipeline:
             return None
         reached_in = self._reached_in(proposal)
         decision, cameras, clip_s, classification_s = self._decide(proposal, reached_in)
+        if self.carry is not None and not reached_in:
+            before = self.witness.before(proposal.crane, proposal.start)
+            if before is not None and not fits_load(decision, before):
+                held = _Held(proposal, decision, cameras, clip_s, classification_s, before)
+                self._held.append(held)
+                self.counts.held += 1
+                return None
         if decision is None:
             # no clip to classify, or reached in but neither its load nor a clip says how
             self.counts.unseen += 1
@@ -842,7 +923,7 @@ class SitePipeline:
         stand = passage_stand(self.site, passage)
         if stand is None or not self._reached_in(stand):
             return None
-        decision = reach_in_decision(self._load(stand.crane), None, by_clip=False)
+        decision = reach_in_decision(self._load(stand.crane, stand.start), None, by_clip=False)
         if decision is None:
             return None  # no load known yet: a passage is no evidence of which handling
         record = self._emit(stand, decision, (), now, began, 0.0, 0.0, False)
@@ -873,13 +954,19 @@ class SitePipeline:
         if not reached_in:
             return classified, cameras, clip_s, classification_s
         if load is None:
-            load = self._load(proposal.crane)
+            load = self._load(proposal.crane, proposal.start)
         decision = reach_in_decision(load, classified, by_clip=by_clip)
         return decision, cameras, clip_s, classification_s
 
-    def _load(self, crane: str) -> bool | None:
-        """Whether ``crane`` holds a workpiece now: the store's word where it has one (an
-        operator's correction included), else the crane's latest emitted primitive."""
+    def _load(self, crane: str, before: datetime | None = None) -> bool | None:
+        """Whether ``crane`` holds a workpiece now (at the stand that began at ``before``): what
+        the carry witness saw it carry just before then, where it is sure; else the store's word
+        where it has one (an operator's correction included), else the crane's latest emitted
+        primitive."""
+        if self.carry is not None and before is not None:
+            seen = self.witness.before(crane, before)
+            if seen is not None:
+                return seen
         told = self._told(crane)
         if told is not None:
             return told
@@ -923,7 +1010,7 @@ class SitePipeline:
         # on the validation day (paper, seed 1003) it was sure of the wrong handling at a
         # furnace grasp, whose whole clip was sure of the right one. So it does not decide
         # here; but where it calls it the other handling, the close, with the whole clip, does.
-        load = self._load(run.crane)
+        load = self._load(run.crane, run.start)
         if load is None:
             return None  # no load yet: the stand's close decides, with its whole clip
         decision, cameras, clip_s, classification_s = self._decide(
@@ -969,6 +1056,60 @@ class SitePipeline:
         state.emitted = True
         self.counts.streamed += 1
         return self._emit(run, decision, cameras, now, began, clip_s, classification_s, True)
+
+    def _witness_step(
+        self, time_: datetime, cut: Mapping[str, Mapping[str, Crop]], carry: CarryClassifier
+    ) -> None:
+        """Every crop of this step asked whether its crane carries a workpiece."""
+        seen = [
+            (crane, camera, item) for crane, views in cut.items() for camera, item in views.items()
+        ]
+        if not seen:
+            return
+        probabilities = carry.probabilities([item.image for _, _, item in seen])
+        for (crane, camera, _), p in zip(seen, probabilities, strict=True):
+            self.witness.add(crane, Sighting(time_, camera, float(p)))
+
+    def _witnessed(self, now: datetime, began: float, *, final: bool = False) -> list[Decision]:
+        """The held stands the witness can now decide, or that waited long enough (all of them
+        when the stream is over): decided by the loads before and after where it saw both,
+        else by the clip (module docstring, the carry witness)."""
+        decisions = []
+        waiting = []
+        for held in self._held:
+            proposal = held.proposal
+            after = self.witness.after(proposal.crane, proposal.end)
+            waited = (now - proposal.end).total_seconds()
+            if after is None and waited < WITNESS_WAIT_S and not final:
+                waiting.append(held)
+                continue
+            decision = held.decision
+            if after is not None:
+                implied = implied_handling(held.before, after)
+                if implied == "none":
+                    if decision is not None and decision.activity in EMITTED:
+                        self.counts.witness_none += 1
+                    continue
+                p = decision.probabilities if decision is not None else {}
+                views = decision.views if decision is not None else ()
+                decision = ActivityDecision(implied, float(p.get(implied, 0.0)), p, views)
+                self.counts.witnessed += 1
+            if decision is None or decision.activity not in EMITTED:
+                continue
+            record = self._emit(
+                proposal,
+                decision,
+                held.cameras,
+                now,
+                began,
+                held.clip_s,
+                held.classification_s,
+                False,
+            )
+            if record is not None:
+                decisions.append(record)
+        self._held = waiting
+        return decisions
 
     def proposal_crops(self, proposal: Proposal) -> dict[str, list[Crop]]:
         """Each camera's crops of the proposal's crane over its interval, but those of its

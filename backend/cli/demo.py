@@ -28,6 +28,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "--activity-model", type=Path, default=Path("models/activity.onnx"), metavar="FILE"
     )
     parser.add_argument(
+        "--carry-model",
+        type=Path,
+        metavar="FILE",
+        help="run the carry witness with this ONNX model (models/carry.onnx); off unless given",
+    )
+    parser.add_argument(
         "--script", action="store_true", help="play the scripted shift, without perception"
     )
     parser.set_defaults(handler=run)
@@ -50,13 +56,15 @@ def run(args: argparse.Namespace) -> int:
     if not args.script:
         from backend.demo.twin import demo_run
         from workers.activity import ActivityModelError, OnnxActivityClassifier
+        from workers.carrying import CarryModelError, OnnxCarryClassifier
         from workers.perception import pipeline_estimator
         from workers.pose import PoseModelError
 
         try:
             estimator = pipeline_estimator(args.model)
             classifier = OnnxActivityClassifier(args.activity_model)
-        except (PoseModelError, ActivityModelError) as exc:
+            carry = None if args.carry_model is None else OnnxCarryClassifier(args.carry_model)
+        except (PoseModelError, ActivityModelError, CarryModelError) as exc:
             return fail(f"{exc} (or run `forgetrace demo --script` without perception)")
         run_dir = demo_run(args.cache)
         site = load_site(run_dir / "site.yaml")
@@ -84,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
             speed=args.speed,
             cameras=app.state.cameras,
             projector=app.state.projector,
+            carry=carry,
         ).run
     feed = threading.Thread(target=target, args=(stop,), name="demo-feed", daemon=True)
     feed.start()

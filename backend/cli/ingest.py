@@ -2,6 +2,7 @@
 
     forgetrace ingest --site SITE [--backend URL] [--token-file F] [--broker URL]
                       [--spool DIR] [--pace real|fast] [--until-end] [--health-file F]
+                      [--carry-model FILE]
 
 Reads every camera of the site file from the source it names (RTSP, a video file, an image
 folder: ``workers.site_sources``), synchronises them, runs the pipeline and posts telemetry and
@@ -18,6 +19,8 @@ and what it produced is delivered (exit 1 if some of it is still spooled after
 ``--drain-timeout``); without it, it then waits for a signal, still sending. SIGTERM or SIGINT
 stops it cleanly: the current step finishes, the emitter sends what it has (or spools it), and
 it exits 0. Settings not given as options come from ``FORGETRACE_*`` (``backend.settings``).
+``--carry-model`` turns on the carry witness (``workers.pipeline``, ``workers.carrying``),
+which runs in this process in either mode.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ from backend.cli.common import UsageError, fail, site_from_option, time_option
 if TYPE_CHECKING:
     from backend.domain.site import Site
     from backend.settings import Settings
+    from workers.carrying import OnnxCarryClassifier
     from workers.pipeline import ActivityClassifier
     from workers.pose import PoseEstimator
     from workers.site_ingest import IngestReport, SiteIngest
@@ -68,6 +72,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument("--start", help="start time of videos without a frame log (default: now)")
     parser.add_argument("--pose-model", type=Path, help="default: $FORGETRACE_POSE_MODEL")
     parser.add_argument("--activity-model", type=Path, help="default: $FORGETRACE_ACTIVITY_MODEL")
+    parser.add_argument(
+        "--carry-model",
+        type=Path,
+        help="run the carry witness (workers.carrying) in process with this ONNX model "
+        "(models/carry.onnx); off unless given",
+    )
     parser.add_argument("--health-file", type=Path, help="keep the cameras' health here (JSON)")
     parser.add_argument("--health-every", type=float, default=30.0, help="seconds between logs")
     parser.add_argument("--batch-size", type=int, default=500, help="items per ingest request")
@@ -134,7 +144,12 @@ def _ingest(args: argparse.Namespace, stop: threading.Event) -> int:
     # the backend's crane states, operators' corrections included, decide reach-ins first
     loads = BackendLoads(settings.backend_url, token)
     pipeline = SitePipeline(
-        site, FrontEnd(site, estimator), classifier, EmitterSink(emitter), loads=loads
+        site,
+        FrontEnd(site, estimator),
+        classifier,
+        EmitterSink(emitter),
+        loads=loads,
+        carry=_carry(args.carry_model, args.threads),
     )
     mode = f"distributed via {settings.broker_url}" if settings.broker_url else "embedded"
     log.info(
@@ -191,6 +206,19 @@ def _token(path: Path | None, from_settings: str | None) -> str:
             "(forgetrace users token create --name NAME --scope ingest)"
         )
     return from_settings
+
+
+def _carry(path: Path | None, threads: int) -> OnnxCarryClassifier | None:
+    """The carry witness's classifier: in process even with a broker, as it reads the crops
+    ingest cuts every step (a 146 k-parameter network, a few crops a step)."""
+    if path is None:
+        return None
+    from workers.carrying import CarryModelError, OnnxCarryClassifier
+
+    try:
+        return OnnxCarryClassifier(path, threads)
+    except CarryModelError as exc:
+        raise UsageError(str(exc)) from exc
 
 
 def _perception(

@@ -327,6 +327,12 @@ def register_evaluate(commands: Any) -> None:
         help="the ONNX activity classifier (default models/activity.onnx)",
     )
     parser.add_argument(
+        "--carry-model",
+        type=Path,
+        metavar="FILE",
+        help="run the carry witness with this ONNX carry classifier (models/carry.onnx)",
+    )
+    parser.add_argument(
         "--symmetries",
         default=format_symmetries(DEFAULT_SYMMETRIES),
         metavar="S[,S]",
@@ -470,6 +476,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
             pose_model=args.model,
             activity_model=args.activity_model,
             symmetries=symmetries,
+            carry_model=args.carry_model,
             streaming=streaming,
             reach_ins_on_return=not args.reach_ins_at_close,
             tolerances_s=args.tolerances,

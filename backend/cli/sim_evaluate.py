@@ -87,6 +87,7 @@ from sim.operator import (
 )
 from sim.recording import RecordingError, read_run
 from workers.activity import ActivityDecision, ActivityModelError, OnnxActivityClassifier
+from workers.carrying import CarryModelError, OnnxCarryClassifier
 from workers.clip_symmetries import DEFAULT_SYMMETRIES
 from workers.pipeline import (
     ActivityClassifier,
@@ -139,6 +140,8 @@ class RunEvaluation:
     shop_s: float
     streaming: bool
     reach_ins_on_return: bool
+    carry_model: str | None
+    """The carry witness's model file name (``workers.carrying``); None: no witness."""
     symmetries: tuple[str, ...] | None
     """The classifier's test-time turns (``workers.clip_symmetries``); None: a classifier of
     another kind, given by the caller."""
@@ -178,6 +181,7 @@ class RunEvaluation:
             "streaming": self.streaming,
             "reach_ins_on_return": self.reach_ins_on_return,
             "symmetries": None if self.symmetries is None else list(self.symmetries),
+            "carry_model": self.carry_model,
             **self.counts.to_json(),
             "rejected_facts": self.rejected,
         }
@@ -385,6 +389,7 @@ def evaluate_run(
     pose_model: Path = Path("models/pose.onnx"),
     activity_model: Path = Path("models/activity.onnx"),
     symmetries: Sequence[str] = DEFAULT_SYMMETRIES,
+    carry_model: Path | None = None,
     streaming: StreamingSettings | None = None,
     reach_ins_on_return: bool = True,
     tolerances_s: Iterable[float] = DEFAULT_TOLERANCES_S,
@@ -433,7 +438,8 @@ def evaluate_run(
         classifier = classifier or OnnxActivityClassifier(
             activity_model, threads, symmetries=symmetries
         )
-    except (PoseModelError, ActivityModelError) as exc:
+        carry = None if carry_model is None else OnnxCarryClassifier(carry_model, threads)
+    except (PoseModelError, ActivityModelError, CarryModelError) as exc:
         raise EvaluateRunError(str(exc)) from exc
 
     sink = CollectingSink()
@@ -444,6 +450,7 @@ def evaluate_run(
         sink,
         streaming,
         reach_ins_on_return=reach_ins_on_return,
+        carry=carry,
     )
     if operator is not None:
         # the operator's corrections reach the pipeline's load as they would through the store
@@ -491,6 +498,7 @@ def evaluate_run(
         shop_s=shop_s,
         streaming=streaming is not None,
         reach_ins_on_return=reach_ins_on_return,
+        carry_model=None if carry_model is None else carry_model.name,
         symmetries=classifier.symmetries
         if isinstance(classifier, OnnxActivityClassifier)
         else None,

@@ -36,7 +36,7 @@ from backend.store.evidence import EvidenceStore, Keyframe, evidence_beside
 from sim.mes_feed import mes_facts
 from workers.camera_reports import CameraReporter, CameraUpdate, Delivery
 from workers.loads import StoreLoads
-from workers.pipeline import ActivityClassifier, Decision, SitePipeline
+from workers.pipeline import ActivityClassifier, CarryClassifier, Decision, SitePipeline
 from workers.pose import PoseEstimator
 
 log = logging.getLogger(__name__)
@@ -153,6 +153,8 @@ class TwinFeeder:
     projector: LiveProjector | None = None
     """The store's live projection (the API's ``app.state.projector``), which the pipeline's
     reach-in rule reads each crane's load from; None: one of the feeder's own."""
+    carry: CarryClassifier | None = None
+    """The carry witness's classifier (``workers.pipeline``); None: no witness."""
     finished: threading.Event = field(default_factory=threading.Event)
 
     def __post_init__(self) -> None:
@@ -187,6 +189,7 @@ class TwinFeeder:
                 self.classifier,
                 sink,
                 loads=StoreLoads(self.projector or LiveProjector(self.store, self.site)),
+                carry=self.carry,
             )
             reporter = None
             if self.cameras is not None:

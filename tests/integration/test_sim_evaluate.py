@@ -36,6 +36,7 @@ from workers.clip_symmetries import DEFAULT_SYMMETRIES
 from workers.pipeline import Decision
 
 POSE_MODEL = Path(__file__).resolve().parents[2] / "models" / "pose.onnx"
+CARRY_MODEL = POSE_MODEL.with_name("carry.onnx")
 DURATION_S = SHORT_RUN_S
 
 
@@ -96,6 +97,21 @@ def test_the_pipeline_produced_telemetry_proposals_and_facts(
     assert counts["classified"] >= 1
     assert counts["facts"] == counts["classified"]  # every clip is called a grasp
     assert counts["streamed"] == 0
+    assert counts["carry_model"] is None
+    assert counts["held"] == 0
+    assert report["throughput"]["stage_s"]["carry"] == 0
+
+
+def test_the_carry_witness_reads_every_crop_when_given_its_model(
+    run_dir: Path, grasping_model: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["sim", "evaluate", str(run_dir), "--model", str(POSE_MODEL)]
+    argv += ["--activity-model", str(grasping_model), "--carry-model", str(CARRY_MODEL)]
+    report = evaluate_json([*argv, "--json", "--quiet"], capsys)
+    counts = report["pipeline"]
+    assert counts["carry_model"] == "carry.onnx"
+    assert report["throughput"]["stage_s"]["carry"] > 0
+    assert counts["witnessed"] + counts["witness_none"] <= counts["held"]
 
 
 def test_the_folded_facts_are_mes_registrations_and_well_formed_detected_primitives(
@@ -258,6 +274,10 @@ def test_missing_inputs_are_refused_naming_the_file(
     (tmp_path / "cameras").mkdir()
     assert main(["sim", "evaluate", str(tmp_path)]) == 2
     assert str(tmp_path / "site.yaml") in capsys.readouterr().err
+
+    carry = tmp_path / "absent-carry.onnx"
+    assert main([*argv, "--carry-model", str(carry)]) == 2
+    assert f"{carry}: no such carry model" in capsys.readouterr().err
 
     assert main([*argv, "--symmetries", "mirror,sideways"]) == 2
     assert "--symmetries: symmetries 'mirror,sideways'" in capsys.readouterr().err

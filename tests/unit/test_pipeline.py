@@ -10,7 +10,7 @@ test here checks that the step it returns carries the localizer's assignment.
 from __future__ import annotations
 
 import statistics
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from typing import Any, Literal
@@ -30,9 +30,11 @@ from workers.localization import Observation, StepAssignment
 from workers.perception import FrontEnd, PerceptionStep, StageSeconds
 from workers.pipeline import (
     LOWERED_FIXES,
+    WITNESS_WAIT_S,
     Crop,
     CropBuffer,
     Decision,
+    LoadSource,
     SitePipeline,
     StreamingSettings,
     crane_crops,
@@ -1259,3 +1261,134 @@ def test_the_store_and_emitter_sinks_pass_everything_on() -> None:
     assert emitter.evidence  # the fact's keyframes go with it, keyed by its id
     assert {item["event_id"] for item in emitter.evidence} == {fact.event_id}
     assert {item["kind"] for item in emitter.evidence} == {"crop", "frame"}
+
+
+# --- the carry witness ----------------------------------------------------------------------
+
+
+@dataclass
+class ScriptedCarry:
+    """A carry classifier that answers every crop of step ``k`` with ``load(k)`` (the test
+    loop sets ``k``); records how many crops each call had."""
+
+    load: Callable[[int], float]
+    k: int = 0
+    calls: list[int] = field(default_factory=list)
+
+    def probabilities(self, crops: Sequence[NDArray[np.uint8]]) -> NDArray[np.float64]:
+        self.calls.append(len(crops))
+        assert all(c.shape == (CLIP_SIZE, CLIP_SIZE, 3) for c in crops)
+        return np.full(len(crops), self.load(self.k))
+
+
+def witnessed(
+    script: Sequence[Instant],
+    carry: ScriptedCarry,
+    classifier: FakeClassifier,
+    site: Site = SITE,
+    loads: LoadSource | None = None,
+) -> tuple[SitePipeline, CollectingSink, list[Decision]]:
+    sink = CollectingSink()
+    pipeline = SitePipeline(site, ScriptedFront(script), classifier, sink, carry=carry, loads=loads)
+    decided: list[Decision] = []
+    for k in range(len(script)):
+        carry.k = k
+        frames = {c: image(c, k) for c in ("c1", "c2", "c3")}
+        decided.extend(pipeline.step(at(k), frames).decisions)
+    decided.extend(pipeline.finish())
+    return pipeline, sink, decided
+
+
+def empty_then_carrying(k: int) -> float:
+    return 0.05 if k < 10 else 0.95
+
+
+def test_a_stand_the_clip_calls_none_whose_crane_came_empty_and_left_carrying_is_a_grasp() -> None:
+    # the stand is 5-14 s; the crane moves again at 15 s, and its third sighting after the
+    # stand, at 17 s, lets the witness say it left carrying
+    carry = ScriptedCarry(empty_then_carrying)
+    pipeline, sink, decided = witnessed(stop_and_go(), carry, FakeClassifier("none", 0.8))
+    assert handled(sink) == ["grasp"]
+    assert decided[0].closed_at == at(17)
+    (fact, _) = sink.facts[0]
+    assert isinstance(fact, ActivityObserved)
+    assert fact.confidence == pytest.approx(0.1)  # the clip's probability of a grasp
+    assert (pipeline.counts.held, pipeline.counts.witnessed) == (1, 1)
+    assert carry.calls[0] == 2  # c1's and c3's crops of the first step, in one call
+    # without the witness the clip decides: nothing
+    _, plain, _, _ = run(stop_and_go(), FakeClassifier("none", 0.8))
+    assert handled(plain) == []
+
+
+def test_a_grasp_by_a_crane_that_came_and_left_carrying_is_no_handling() -> None:
+    pipeline, sink, _ = witnessed(
+        stop_and_go(), ScriptedCarry(lambda k: 0.95), FakeClassifier("grasp", 0.95)
+    )
+    assert handled(sink) == []
+    assert (pipeline.counts.held, pipeline.counts.witness_none) == (1, 1)
+
+
+def test_a_clip_that_fits_the_load_the_crane_came_with_is_emitted_at_the_close() -> None:
+    pipeline, sink, decided = witnessed(
+        stop_and_go(), ScriptedCarry(empty_then_carrying), FakeClassifier("grasp", 0.95)
+    )
+    assert handled(sink) == ["grasp"]
+    assert decided[0].closed_at == at(15)  # as without the witness: no wait
+    assert pipeline.counts.held == 0
+
+
+def test_a_held_stand_whose_crane_is_not_seen_leaving_is_decided_by_its_clip_in_the_end() -> None:
+    # came empty, the clip says release; after the stand no camera sees the crane
+    unseen_after = {c: set(range(15)) for c in ("c1", "c3")} | {"c2": {7, 8}}
+    script = stop_and_go(end=30, seen_by=unseen_after)
+    pipeline, sink, decided = witnessed(
+        script, ScriptedCarry(lambda k: 0.05), FakeClassifier("release", 0.95)
+    )
+    assert handled(sink) == ["release"]
+    assert decided[0].closed_at == at(14) + timedelta(seconds=WITNESS_WAIT_S)
+    assert (pipeline.counts.held, pipeline.counts.witnessed) == (1, 0)
+
+
+def test_a_reach_in_follows_the_load_the_witness_saw_over_the_stores() -> None:
+    # the store says the crane is idle; the cameras saw it drive to the furnace carrying
+    # (from 12 s, after the yard's grasp): its reach-in there is a release
+    carry = ScriptedCarry(lambda k: 0.05 if k < 12 else 0.95)
+    _, sink, _ = witnessed(
+        grasp_then_reach_in(range(25, 50)),
+        carry,
+        ScriptedClassifier(script=[GRASPED, NOTHING]),
+        site=REACH_IN,
+        loads=ToldLoads(False),
+    )
+    assert handled(sink) == ["grasp", "release"]
+    # unsure sightings leave the store's word
+    _, unsure, _ = witnessed(
+        grasp_then_reach_in(range(25, 50)),
+        ScriptedCarry(lambda k: 0.05 if k < 12 else 0.6),
+        ScriptedClassifier(script=[GRASPED, NOTHING]),
+        site=REACH_IN,
+        loads=ToldLoads(False),
+    )
+    assert handled(unsure) == ["grasp", "grasp"]
+
+
+def test_the_witness_cannot_read_the_wider_training_crops() -> None:
+    with pytest.raises(ValueError, match="the carry witness reads the classifier's crops"):
+        SitePipeline(
+            SITE,
+            ScriptedFront([]),
+            FakeClassifier(),
+            CollectingSink(),
+            carry=ScriptedCarry(lambda k: 0.5),
+            crop_size=80,
+        )
+
+
+def test_a_fact_the_witness_decided_later_still_shows_its_stands_crops() -> None:
+    _, sink, _ = witnessed(
+        stop_and_go(), ScriptedCarry(empty_then_carrying), FakeClassifier("none", 0.8)
+    )
+    (_, decision) = sink.facts[0]
+    crops = [e for e in decision.evidence if e.kind == "crop"]
+    assert {e.camera for e in crops} == {"c1", "c3"}  # the views its clip had
+    assert all(at(5) <= e.time <= at(14) for e in crops)
