@@ -137,7 +137,7 @@ witness keeps those sightings. It has its say twice:
   the crane leave (``WITNESS_WAIT_S`` at most). If it came empty and left carrying,
   the stand was a grasp; carrying and empty, a release; the same both ways, nothing. If the
   witness cannot tell by then, the clip decides, as without it. A stand whose clip fits the load
-  it came with is emitted at once: the witness costs the facts it does not change no latency.
+  it came with is emitted at once, so the witness adds no latency to the facts it agrees with.
 
 Each emitted fact's ``Decision`` carries its keyframes (``workers.evidence``: per view, the crop
 nearest t_act and the whole frame of the deciding step) unless ``keep_evidence`` is off.
