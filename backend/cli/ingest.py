@@ -124,6 +124,7 @@ def _ingest(args: argparse.Namespace, stop: threading.Event) -> int:
     token = _token(args.token_file, settings.ingest_token)
     start = time_option(args.start, "--start") if args.start else datetime.now(UTC)
     estimator, classifier = _perception(settings, args)
+    carry = _carry(args.carry_model, args.threads)
     spool = args.spool or Path("var") / "spool" / site.name
     try:
         sources, synchroniser = _sources(site, start, realtime=args.pace == "real")
@@ -149,7 +150,7 @@ def _ingest(args: argparse.Namespace, stop: threading.Event) -> int:
         classifier,
         EmitterSink(emitter),
         loads=loads,
-        carry=_carry(args.carry_model, args.threads),
+        carry=carry,
     )
     mode = f"distributed via {settings.broker_url}" if settings.broker_url else "embedded"
     log.info(

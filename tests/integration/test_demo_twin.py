@@ -167,5 +167,8 @@ def test_the_demo_names_a_missing_model_and_how_to_run_without_one(
     err = capsys.readouterr().err
     assert str(missing) in err
     assert "--script" in err
+    carry = tmp_path / "carry.onnx"
+    assert main([*argv, "--model", str(POSE_MODEL), "--carry-model", str(carry)]) == 2
+    assert f"{carry}: no such carry model" in capsys.readouterr().err
     assert main([*argv, "--speed", "0"]) == 2
     assert "--speed 0" in capsys.readouterr().err

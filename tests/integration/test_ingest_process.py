@@ -217,3 +217,19 @@ def test_sigterm_stops_ingest_cleanly_with_everything_delivered(
         image = cv2.imdecode(np.frombuffer(frame.jpeg, np.uint8), cv2.IMREAD_COLOR)
         assert image is not None, f"{camera.id}: not a JPEG"
         assert image.shape == (camera.frame_height_px, camera.frame_width_px, 3)
+
+
+def test_a_missing_model_is_named_before_any_camera_or_the_backend_is_touched(
+    site_file: Path, activity_model: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from backend.cli.main import main
+
+    token = tmp_path / "token"
+    token.write_text("not-needed-yet")
+    argv = ["ingest", "--site", str(site_file), "--token-file", str(token)]
+    argv += ["--backend", "http://127.0.0.1:9", "--spool", str(tmp_path / "spool")]
+    argv += ["--pose-model", str(POSE_MODEL), "--activity-model", str(activity_model)]
+    missing = tmp_path / "carry.onnx"
+    assert main([*argv, "--carry-model", str(missing)]) == 2
+    assert f"{missing}: no such carry model" in capsys.readouterr().err
+    assert not (tmp_path / "spool").exists()
