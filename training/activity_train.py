@@ -23,11 +23,8 @@ and per interval, fusing an interval's views by the mean of their class probabil
 
 from __future__ import annotations
 
-import json
-import math
 import random
 import time
-import warnings
 from collections import defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -36,7 +33,6 @@ from typing import Any
 
 import cv2
 import numpy as np
-import onnx
 import torch
 from numpy.typing import NDArray
 from torch import Tensor, nn
@@ -51,6 +47,7 @@ from training.activity_model import (
     heatmap_at,
     ssim_loss,
 )
+from training.onnx_export import warmup_cosine, write_onnx
 from workers.clips import CLIP_SIZE, centre_window, keypoint_heatmap
 
 
@@ -71,6 +68,20 @@ class ActivityTrainConfig:
     """How often a clip is played backwards, a grasp then labelled a release and vice versa."""
 
 
+def random_window(
+    stored: int, size: int, rng: random.Random, min_window: float
+) -> tuple[NDArray[np.float64], float, float, float]:
+    """A random square window of a stored crop (``min_window`` to all of its side, anywhere
+    inside it) resampled to ``size``: the affine matrix for ``cv2.warpAffine``, the window's
+    corner (x0, y0) and its scale."""
+    side = stored * rng.uniform(min_window, 1.0)
+    x0 = rng.uniform(0.0, stored - side)
+    y0 = rng.uniform(0.0, stored - side)
+    scale = size / side
+    matrix = np.array([[scale, 0.0, -x0 * scale], [0.0, scale, -y0 * scale]])
+    return matrix, x0, y0, scale
+
+
 def augment_clip(
     crops: NDArray[np.uint8],
     keypoints: NDArray[np.float32],
@@ -79,12 +90,7 @@ def augment_clip(
     min_window: float = 0.7,
 ) -> tuple[NDArray[np.uint8], NDArray[np.float64]]:
     """One augmented (T, size, size, 3) clip and its keypoints in its pixels (module docstring)."""
-    stored = crops.shape[1]
-    side = stored * rng.uniform(min_window, 1.0)
-    x0 = rng.uniform(0.0, stored - side)
-    y0 = rng.uniform(0.0, stored - side)
-    scale = size / side
-    matrix = np.array([[scale, 0.0, -x0 * scale], [0.0, scale, -y0 * scale]])
+    matrix, x0, y0, scale = random_window(crops.shape[1], size, rng, min_window)
     flip = rng.random() < 0.5
     out = np.empty((crops.shape[0], size, size, 3), dtype=np.uint8)
     points = keypoints.astype(np.float64).copy()
@@ -149,13 +155,6 @@ def activity_loss(
     return parts
 
 
-def _learning_rate(step: int, total: int, config: ActivityTrainConfig) -> float:
-    if step < config.warmup_steps:
-        return config.learning_rate * (step + 1) / config.warmup_steps
-    progress = (step - config.warmup_steps) / max(1, total - config.warmup_steps)
-    return config.learning_rate * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * progress)))
-
-
 def _balanced_order(labels: NDArray[np.int64], count: int, rng: random.Random) -> list[int]:
     by_class = [np.flatnonzero(labels == c).tolist() for c in range(len(LABELS))]
     present = [members for members in by_class if members]
@@ -200,7 +199,9 @@ def train_activity(
                 heats.append(keypoint_heatmap(points))
                 labels.append(label)
             for group in optimizer.param_groups:
-                group["lr"] = _learning_rate(step, total, config)
+                group["lr"] = warmup_cosine(
+                    step, total, config.learning_rate, config.warmup_steps, 0.02
+                )
             parts = activity_loss(
                 net,
                 clip_tensor(clips),
@@ -315,29 +316,12 @@ def score(probabilities: NDArray[np.float64], records: Sequence[ClipRecord]) -> 
 def export_activity_onnx(net: ActivityNet, path: Path) -> None:
     """Write ``ExportedActivityNet`` (opset 17, dynamic batch) with its input layout as metadata."""
     c = net.config
-    exported = ExportedActivityNet(net.eval()).eval()
-    example = torch.zeros(1, 3, c.frames, c.size, c.size)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        torch.onnx.export(
-            exported,
-            (example,),
-            str(path),
-            input_names=["clips"],
-            output_names=["probabilities", "attention"],
-            dynamic_axes={
-                "clips": {0: "batch"},
-                "probabilities": {0: "batch"},
-                "attention": {0: "batch"},
-            },
-            opset_version=17,
-            dynamo=False,
-        )
-    model = onnx.load(str(path))
-    entry = model.metadata_props.add()
-    entry.key = "forgetrace_activity"
-    entry.value = json.dumps(
-        {"labels": list(LABELS), "frames": c.frames, "size": c.size, "config": asdict(c)}
+    layout = {"labels": list(LABELS), "frames": c.frames, "size": c.size, "config": asdict(c)}
+    write_onnx(
+        ExportedActivityNet(net.eval()),
+        torch.zeros(1, 3, c.frames, c.size, c.size),
+        path,
+        "clips",
+        ("probabilities", "attention"),
+        {"forgetrace_activity": layout},
     )
-    onnx.save(model, str(path))

@@ -3,7 +3,7 @@
 Whether a crane carries a workpiece shows in its crop: a piece in the tongs (glowing when it
 comes out of a furnace, dark grey from the yard) and tongs closed round it, where an empty
 crane's hang open. The truth of every run says, second by second, what each crane holds and
-what it is doing (``truth/cranes.jsonl``). ``extract_crops`` cuts, for every camera and every
+what it is doing (``truth/cranes.jsonl``). ``extract_run`` cuts, for every camera and every
 frame whose annotations show a crane (``training.activity_data``'s visibility rule), one crop
 around the true box at the wider training window (``workers.clips.STORED_SIDE_FACTOR``,
 ``STORED_SIZE``, as the activity clips are stored), labelled with ``holding``, but only while
@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from backend.domain.timestamps import format_time, parse_time
-from sim.recording import CameraRecording, read_run
+from sim.recording import CameraRecording, RunRecording, read_run
 from training.activity_data import check_splits, visible_crane
 from workers.clips import STORED_SIDE_FACTOR, STORED_SIZE, crop, crop_window
 
@@ -108,12 +108,17 @@ def _crane_states(run_dir: Path) -> dict[tuple[str, str], tuple[str, bool]]:
     return states
 
 
-def extract_crops(run_dir: Path) -> Iterator[CarryCrop]:
-    """Every labelled crop of the run (module docstring), camera by camera, in frame order."""
+def extract_run(run_dir: Path) -> tuple[list[CarryCrop], list[StandRecord]]:
+    """Every labelled crop of the run (module docstring), camera by camera in frame order, and
+    its stands (``StandRecord``), from one reading of the run and its crane truth."""
     recording = read_run(run_dir)
     states = _crane_states(run_dir)
-    for camera in recording.cameras:
-        yield from _camera_crops(recording.name, camera, states)
+    crops = [
+        crop
+        for camera in recording.cameras
+        for crop in _camera_crops(recording.name, camera, states)
+    ]
+    return crops, _stands(recording, states)
 
 
 def _camera_crops(
@@ -145,11 +150,11 @@ def _camera_crops(
         yield CarryCrop(record, crop(rgb, crop_window(box, STORED_SIDE_FACTOR), STORED_SIZE))
 
 
-def extract_stands(run_dir: Path) -> list[StandRecord]:
+def _stands(
+    recording: RunRecording, states: Mapping[tuple[str, str], tuple[str, bool]]
+) -> list[StandRecord]:
     """The run's closed stationary intervals with the crane's load at their first and last
     second (a handling changes it within)."""
-    recording = read_run(run_dir)
-    states = _crane_states(run_dir)
     stands = []
     for interval in recording.intervals:
         start, end = format_time(interval.start), format_time(interval.end)
@@ -164,9 +169,7 @@ def extract_stands(run_dir: Path) -> list[StandRecord]:
     return stands
 
 
-def write_shard(
-    out_dir: Path, run: str, crops: list[CarryCrop], stands: list[StandRecord] | None = None
-) -> Path:
+def write_shard(out_dir: Path, run: str, crops: list[CarryCrop], stands: list[StandRecord]) -> Path:
     """``<run>.npz`` and ``<run>.jsonl`` in ``out_dir`` (the shard written whole, then renamed)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     images = (
@@ -183,7 +186,7 @@ def write_shard(
         "".join(json.dumps(asdict(c.record)) + "\n" for c in crops), encoding="utf-8"
     )
     (out_dir / f"{run}.stands.jsonl").write_text(
-        "".join(json.dumps(asdict(s)) + "\n" for s in stands or ()), encoding="utf-8"
+        "".join(json.dumps(asdict(s)) + "\n" for s in stands), encoding="utf-8"
     )
     return shard
 
@@ -198,8 +201,8 @@ def export_carry_dataset(
     check_splits(runs, splits)
     counts: dict[str, dict[str, int]] = {}
     for name, path in runs.items():
-        crops = list(extract_crops(path))
-        write_shard(out_dir, name, crops, extract_stands(path))
+        crops, stands = extract_run(path)
+        write_shard(out_dir, name, crops, stands)
         laden = sum(c.record.carrying for c in crops)
         counts[name] = {"carrying": laden, "empty": len(crops) - laden}
         if progress is not None:

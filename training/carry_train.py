@@ -7,7 +7,8 @@ side, anywhere inside it) resampled to the classifier's size, so the network doe
 exact framing of the true boxes; a horizontal flip; gain, offset, tint and gamma, so it does not
 learn one day's light; and sensor noise.
 
-``evaluate(net, crops)`` scores the centre window (what inference cuts) per crop, overall and
+``evaluate_onnx(model, crops)`` scores the exported file on the centre window (what inference
+cuts) per crop, overall and
 per camera, and then what the pipeline asks of it: for every closed stationary interval of the
 truth (``training.carry_data.StandRecord``), the ``workers.carrying.CarryWitness`` verdict of
 the crops before it began and after it ended against what the crane held then, and the
@@ -16,11 +17,8 @@ handling those two verdicts imply (empty then carrying: a grasp) against the int
 
 from __future__ import annotations
 
-import json
-import math
 import random
 import time
-import warnings
 from collections import defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -29,15 +27,16 @@ from typing import Any
 
 import cv2
 import numpy as np
-import onnx
 import torch
 from numpy.typing import NDArray
 from torch.nn import functional
 
 from backend.domain.timestamps import parse_time
+from training.activity_train import random_window
 from training.carry_data import CropSet
 from training.carry_model import CarryNet, CarryNetConfig, ExportedCarryNet
-from workers.carrying import CarryWitness, Sighting, implied_handling
+from training.onnx_export import warmup_cosine, write_onnx
+from workers.carrying import CarryWitness, OnnxCarryClassifier, Sighting, implied_handling
 from workers.clips import CLIP_SIZE, SIDE_FACTOR, centre_window
 
 
@@ -57,12 +56,7 @@ def augment_crop(
     image: NDArray[np.uint8], rng: random.Random, size: int = CLIP_SIZE, min_window: float = 0.7
 ) -> NDArray[np.uint8]:
     """One augmented (size, size, 3) crop of a stored one (module docstring)."""
-    stored = image.shape[0]
-    side = stored * rng.uniform(min_window, 1.0)
-    x0 = rng.uniform(0.0, stored - side)
-    y0 = rng.uniform(0.0, stored - side)
-    scale = size / side
-    matrix = np.array([[scale, 0.0, -x0 * scale], [0.0, scale, -y0 * scale]])
+    matrix, _, _, _ = random_window(image.shape[0], size, rng, min_window)
     warped: NDArray[np.float64] = np.asarray(
         cv2.warpAffine(image, matrix, (size, size), flags=cv2.INTER_LINEAR), dtype=np.float64
     )
@@ -78,13 +72,6 @@ def augment_crop(
         warped = warped + noise
     out: NDArray[np.uint8] = np.clip(warped, 0, 255).astype(np.uint8)
     return out
-
-
-def _learning_rate(step: int, config: CarryTrainConfig) -> float:
-    if step < config.warmup_steps:
-        return config.learning_rate * (step + 1) / config.warmup_steps
-    progress = (step - config.warmup_steps) / max(1, config.steps - config.warmup_steps)
-    return config.learning_rate * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * progress)))
 
 
 def _tensor(images: Sequence[NDArray[np.uint8]]) -> torch.Tensor:
@@ -116,7 +103,9 @@ def train_carry(
         images = [augment_crop(train.crops[k], rng, min_window=config.min_window) for k in chosen]
         labels = torch.tensor([float(train.carrying[k]) for k in chosen])
         for group in optimizer.param_groups:
-            group["lr"] = _learning_rate(step, config)
+            group["lr"] = warmup_cosine(
+                step, config.steps, config.learning_rate, config.warmup_steps, 0.02
+            )
         loss = functional.binary_cross_entropy_with_logits(net(_tensor(images)), labels)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()  # type: ignore[no-untyped-call]
@@ -180,9 +169,7 @@ class CarryEvaluation:
         }
 
 
-def score(
-    probabilities: NDArray[np.float64], crops: CropSet, witness: CarryWitness | None = None
-) -> CarryEvaluation:
+def score(probabilities: NDArray[np.float64], crops: CropSet) -> CarryEvaluation:
     result = CarryEvaluation()
     sightings: dict[tuple[str, str], list[Sighting]] = defaultdict(list)
     for record, p in zip(crops.records, probabilities, strict=True):
@@ -193,10 +180,9 @@ def score(
         sightings[(record.run, record.crane)].append(
             Sighting(parse_time(record.time), record.camera, float(p))
         )
-    settings = witness or CarryWitness()
     witnesses: dict[tuple[str, str], CarryWitness] = {}
     for key, seen in sightings.items():
-        fresh = CarryWitness(settings.window, settings.horizon_s, settings.sure_log_odds)
+        fresh = CarryWitness()  # the pipeline's settings
         for s in sorted(seen, key=lambda s: s.time):
             fresh.add(key[1], s)
         witnesses[key] = fresh
@@ -215,31 +201,25 @@ def score(
     return result
 
 
-def evaluate(net: CarryNet, crops: CropSet) -> CarryEvaluation:
-    return score(predict(net, crops), crops)
+def evaluate_onnx(model: Path, crops: CropSet, batch: int = 256) -> CarryEvaluation:
+    """``score`` of the ONNX file itself on the crops' centre windows, as the pipeline runs it."""
+    classifier = OnnxCarryClassifier(model)
+    probabilities = [
+        classifier.probabilities(list(centre_window(crops.crops[first : first + batch])))
+        for first in range(0, len(crops), batch)
+    ]
+    return score(np.concatenate([np.zeros(0), *probabilities]), crops)
 
 
 def export_carry_onnx(net: CarryNet, path: Path) -> None:
     """Write ``ExportedCarryNet`` (opset 17, dynamic batch) with its input layout as metadata."""
-    exported = ExportedCarryNet(net.eval()).eval()
     size = net.config.size
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        torch.onnx.export(
-            exported,
-            (torch.zeros(1, 3, size, size),),
-            str(path),
-            input_names=["crops"],
-            output_names=["carrying"],
-            dynamic_axes={"crops": {0: "batch"}, "carrying": {0: "batch"}},
-            opset_version=17,
-            dynamo=False,
-        )
-    model = onnx.load(str(path))
-    entry = model.metadata_props.add()
-    entry.key = "forgetrace_carry"
-    entry.value = json.dumps(
-        {"size": size, "side_factor": SIDE_FACTOR, "config": asdict(net.config)}
+    layout = {"size": size, "side_factor": SIDE_FACTOR, "config": asdict(net.config)}
+    write_onnx(
+        ExportedCarryNet(net.eval()),
+        torch.zeros(1, 3, size, size),
+        path,
+        "crops",
+        ("carrying",),
+        {"forgetrace_carry": layout},
     )
-    onnx.save(model, str(path))

@@ -25,23 +25,21 @@ JSON), so the inference side reads the model with its path alone.
 from __future__ import annotations
 
 import copy
-import json
 import math
 import random
 import time
-import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import onnx
 import torch
 from torch import Tensor, nn
 from torch.nn import functional
 
 from sim.datasets import FLIP_IDX
+from training.onnx_export import warmup_cosine, write_onnx
 from training.pose_data import Augmenter, LabelledImage, Targets, encode_targets, read_split
 from training.pose_model import (
     CLASS_COUNT,
@@ -188,10 +186,7 @@ def box_iou(predicted: Tensor, target: Tensor) -> Tensor:
 
 
 def learning_rate(step: int, config: TrainConfig) -> float:
-    if step < config.warmup_steps:
-        return config.learning_rate * (step + 1) / config.warmup_steps
-    progress = (step - config.warmup_steps) / max(1, config.steps - config.warmup_steps)
-    return config.learning_rate * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * progress)))
+    return warmup_cosine(step, config.steps, config.learning_rate, config.warmup_steps, 0.05)
 
 
 class WeightAverage:
@@ -350,28 +345,14 @@ def export_onnx(
     refinement: KeypointRefinement | None = DEFAULT_REFINEMENT,
 ) -> None:
     """Write the decoding model to ``path`` (opset 17, dynamic batch, layout in metadata)."""
-    exported = ExportedPoseNet(net.eval(), height, width, refinement).eval()
-    example = torch.zeros(1, 3, height, width)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with torch.no_grad(), warnings.catch_warnings():
-        # The TorchScript exporter warns that it is deprecated; the dynamo one needs
-        # onnxscript, which this project does not carry. The graph is checked by loading it.
-        warnings.simplefilter("ignore", DeprecationWarning)
-        torch.onnx.export(
-            exported,
-            (example,),
-            str(path),
-            input_names=["images"],
-            output_names=["output0"],
-            dynamic_axes={"images": {0: "batch"}, "output0": {0: "batch"}},
-            opset_version=17,
-            dynamo=False,
-        )
-    model = onnx.load(str(path))
-    entry = model.metadata_props.add()
-    entry.key = "forgetrace_layout"
-    entry.value = json.dumps(layout_metadata())
-    entry = model.metadata_props.add()
-    entry.key = "forgetrace_keypoint_refinement"
-    entry.value = json.dumps(None if refinement is None else asdict(refinement))
-    onnx.save(model, str(path))
+    write_onnx(
+        ExportedPoseNet(net.eval(), height, width, refinement),
+        torch.zeros(1, 3, height, width),
+        path,
+        "images",
+        ("output0",),
+        {
+            "forgetrace_layout": layout_metadata(),
+            "forgetrace_keypoint_refinement": None if refinement is None else asdict(refinement),
+        },
+    )

@@ -958,12 +958,12 @@ class SitePipeline:
         decision = reach_in_decision(load, classified, by_clip=by_clip)
         return decision, cameras, clip_s, classification_s
 
-    def _load(self, crane: str, before: datetime | None = None) -> bool | None:
-        """Whether ``crane`` holds a workpiece now (at the stand that began at ``before``): what
-        the carry witness saw it carry just before then, where it is sure; else the store's word
+    def _load(self, crane: str, before: datetime) -> bool | None:
+        """Whether ``crane`` holds a workpiece at the stand that began at ``before``: what the
+        carry witness saw it carry just before then, where it is sure; else the store's word
         where it has one (an operator's correction included), else the crane's latest emitted
         primitive."""
-        if self.carry is not None and before is not None:
+        if self.carry is not None:
             seen = self.witness.before(crane, before)
             if seen is not None:
                 return seen

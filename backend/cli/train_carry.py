@@ -1,6 +1,6 @@
 """``forgetrace train carry-*``: the carry classifier, from twin crops to ONNX.
 
-    forgetrace train carry-data --out DIR [--seeds A-B] [--demo-seeds A-B] [--duration D]
+    forgetrace train carry-data --out DIR [--seeds A-B] [--demo-seeds A-B|none] [--duration D]
                                 [--reuse RUN...]
     forgetrace train carry --data DIR [--out models/carry.onnx] [--steps N] [--batch N] [--seed N]
     forgetrace train carry-eval --data DIR [--model models/carry.onnx] [--split test] [--json]
@@ -40,7 +40,10 @@ def register(commands: Any) -> None:
         "--seeds", type=parse_seeds, metavar="A-B", help="handling days (201-206,211,212)"
     )
     data.add_argument(
-        "--demo-seeds", type=parse_seeds, metavar="A-B", help="demo-camera days (207-210)"
+        "--demo-seeds",
+        type=lambda text: () if text == "none" else parse_seeds(text),
+        metavar="A-B",
+        help="demo-camera days (207-210), or none",
     )
     data.add_argument("--duration", type=duration_argument, metavar="D", help="per run (30m)")
     data.add_argument("--workers", type=positive_int, metavar="N", help="render processes")
@@ -98,25 +101,14 @@ def run_carry_data(args: argparse.Namespace) -> int:
     return 0
 
 
-def evaluate_onnx(model: Path, crops: Any) -> Any:
-    """Score the ONNX file itself, as the pipeline runs it."""
-    import numpy as np
-
-    from training.carry_train import score
-    from workers.carrying import OnnxCarryClassifier
-    from workers.clips import centre_window
-
-    classifier = OnnxCarryClassifier(model)
-    probabilities: list[float] = []
-    for first in range(0, len(crops), 256):
-        window = centre_window(crops.crops[first : first + 256])
-        probabilities.extend(classifier.probabilities(list(window)))
-    return score(np.asarray(probabilities, dtype=np.float64), crops)
-
-
 def run_carry(args: argparse.Namespace) -> int:
     from training.carry_data import CarryDataError, read_crops
-    from training.carry_train import CarryTrainConfig, export_carry_onnx, train_carry
+    from training.carry_train import (
+        CarryTrainConfig,
+        evaluate_onnx,
+        export_carry_onnx,
+        train_carry,
+    )
 
     out: Path = args.out
     if out.suffix != ".onnx":
@@ -163,6 +155,7 @@ def _percent(share: float | None) -> str:
 
 def run_carry_eval(args: argparse.Namespace) -> int:
     from training.carry_data import CarryDataError, read_crops
+    from training.carry_train import evaluate_onnx
     from workers.carrying import CarryModelError
 
     try:

@@ -131,4 +131,10 @@ def test_bad_inputs_are_refused_naming_them(
     # a held-out test day among the training seeds, refused before anything is generated
     assert main(["train", "carry-data", "--out", str(tmp_path / "d"), "--seeds", "1001"]) == 2
     assert "held-out test days" in capsys.readouterr().err
+    # without demo days too ("none" is a value, not a bad option: argparse would exit)
+    no_demo = ["--seeds", "1001", "--demo-seeds", "none"]
+    assert main(["train", "carry-data", "--out", str(tmp_path / "d"), *no_demo]) == 2
+    assert "held-out test days" in capsys.readouterr().err
+    assert main(["train", "carry-data", "--out", str(tmp_path / "d"), "--demo-seeds", "1001"]) == 2
+    assert "held-out test days" in capsys.readouterr().err
     assert not (tmp_path / "d").exists()
